@@ -1,0 +1,78 @@
+"""The ``lvdtctl`` Typer app: command modules register themselves here.
+
+Each module in ``COMMAND_MODULES`` defines ``register(app: typer.Typer) -> None`` and keeps
+its heavy imports (calib, matplotlib, python-can) inside the command functions, so that
+``lvdtctl --help`` stays fast and the daemon never imports ``calib``.
+
+User errors become one line on stderr and exit code 1, in one place (``_LvdtGroup``),
+so no command prints a traceback for bad input.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+from typer.core import TyperGroup
+
+COMMAND_MODULES: tuple[str, ...] = ()
+
+
+def user_error_types() -> tuple[type[BaseException], ...]:
+    """Exceptions that mean "the user's input or environment is wrong", not a bug."""
+    import pydantic
+
+    from drivers.errors import LvdtError
+
+    types: list[type[BaseException]] = [LvdtError, OSError, pydantic.ValidationError]
+    for module, name in (
+        ("lvdt_daemon.capture_log", "CaptureLogError"),
+        ("calib.errors", "CalibError"),
+    ):
+        try:
+            types.append(getattr(importlib.import_module(module), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(types)
+
+
+def format_user_error(exc: BaseException) -> str:
+    import pydantic
+
+    if isinstance(exc, pydantic.ValidationError):
+        fields = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or '(top)'}: {err['msg']}"
+            for err in exc.errors()
+        )
+        return f"invalid {exc.title}: {fields}"
+    if isinstance(exc, OSError) and exc.filename and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc) or type(exc).__name__
+
+
+class _LvdtGroup(TyperGroup):
+    def invoke(self, ctx):  # type: ignore[override]
+        try:
+            return super().invoke(ctx)
+        except user_error_types() as exc:
+            typer.echo(f"error: {format_user_error(exc)}", err=True)
+            raise typer.Exit(code=1) from None
+
+
+app = typer.Typer(
+    cls=_LvdtGroup,
+    name="lvdtctl",
+    help="3D small-displacement sensor: device tools, acquisition daemon and robot calibration.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+for _module in COMMAND_MODULES:
+    importlib.import_module(_module).register(app)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    sys.exit(app())
