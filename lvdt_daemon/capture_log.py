@@ -1,0 +1,597 @@
+"""The capture log (JSON Lines, v1): the one module that writes and reads it.
+
+Contract: ``shared/spec/capture-log.md``. The daemon writes it; ``calib`` reads it, so this
+module imports nothing from ``drivers`` or the daemon (stdlib + pydantic only).
+
+- ``CaptureLogWriter`` appends one JSON object per line and flushes + fsyncs every line
+  before returning, so a line that was acknowledged survives a crash or power loss.
+- ``read_capture_log`` tolerates a torn final line (a warning, not an error), rejects an
+  unknown ``format`` or a newer major ``version``, and names the file and line on any error.
+- ``export_csv`` / ``read_csv_captures`` / ``import_csv`` are the CSV interchange
+  (``id,station,q1..qN,x_mm,y_mm,z_mm``, joints in degrees).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+FORMAT = "lvdt-capture"
+VERSION = 1
+MODES = ("small_displacement", "single_point", "laser_tracker")
+Mode = Literal["small_displacement", "single_point", "laser_tracker"]
+# Flags a forced capture may carry (calibration skips flagged captures by default).
+KNOWN_FLAGS = ("unsettled", "gap", "out_of_range", "faulted", "stale_joints")
+
+
+class CaptureLogError(ValueError):
+    """A capture log (or its CSV form) is malformed. The message names the file and line."""
+
+
+def now_iso() -> str:
+    """The current UTC time as ISO 8601 with milliseconds (the log's time format)."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def _finite(values: list[float], name: str) -> list[float]:
+    for v in values:
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite numbers, got {v!r}")
+    return values
+
+
+Vec3 = list[float]
+
+
+def _check_vec3(value: list[float] | None, name: str) -> list[float] | None:
+    if value is None:
+        return None
+    if len(value) != 3:
+        raise ValueError(f"{name} needs 3 values, got {len(value)}")
+    return _finite(value, name)
+
+
+class _Model(BaseModel):
+    # Readers ignore unknown keys (forward compatible); writers never emit them.
+    model_config = ConfigDict(extra="ignore")
+
+
+class SensorInfo(_Model):
+    """Which sensor produced the readings (serial number and the sensor file's SHA-256)."""
+
+    serial: str | None = None
+    file_sha256: str | None = None
+
+
+class Station(_Model):
+    """A measurement frame's pose in the robot base frame (mm, rpy degrees fixed x-y-z).
+
+    ``known`` True: calibration holds it fixed; False: a starting guess to identify.
+    ``plate`` / ``seat_mm``: the sensor sat in a seat of a measured fixture plate instead.
+    """
+
+    xyz_mm: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rpy_deg: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    known: bool = False
+    plate: str | None = None
+    seat_mm: Vec3 | None = None
+
+    @field_validator("xyz_mm", "rpy_deg", "seat_mm")
+    @classmethod
+    def _vec3(cls, v, info):
+        return _check_vec3(v, info.field_name)
+
+
+class Plate(_Model):
+    """A fixture plate's pose in the robot base frame."""
+
+    xyz_mm: Vec3
+    rpy_deg: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    known: bool = False
+
+    @field_validator("xyz_mm", "rpy_deg")
+    @classmethod
+    def _vec3(cls, v, info):
+        return _check_vec3(v, info.field_name)
+
+
+class Header(_Model):
+    """The first line of every capture log."""
+
+    kind: Literal["header"] = "header"
+    format: str = FORMAT
+    version: int | str = VERSION
+    created: str = Field(default_factory=now_iso)
+    mode: Mode = "small_displacement"
+    robot: str | None = None
+    joint_units: Literal["deg"] = "deg"
+    length_units: Literal["mm"] = "mm"
+    sensor: SensorInfo | None = None
+    stations: dict[str, Station] = Field(default_factory=dict)
+    plates: dict[str, Plate] = Field(default_factory=dict)
+    software: str | None = None
+    # Daemon extension (ignored by other readers): the session's name.
+    session: str | None = None
+
+
+class Capture(_Model):
+    """One robot pose paired with the averaged sensor reading (or tracker point)."""
+
+    kind: Literal["capture"] = "capture"
+    id: int = Field(ge=0)
+    time: str = Field(default_factory=now_iso)
+    station: str
+    joints_deg: list[float] = Field(min_length=1)
+    xyz_mm: Vec3
+    std_mm: Vec3 | None = None
+    n: int = Field(default=0, ge=0)
+    counts_mean: Vec3 | None = None
+    seq: list[int] | None = None
+    flags: list[str] = Field(default_factory=list)
+    tag: str | None = None
+
+    @field_validator("joints_deg")
+    @classmethod
+    def _joints(cls, v):
+        return _finite(v, "joints_deg")
+
+    @field_validator("xyz_mm", "std_mm", "counts_mean")
+    @classmethod
+    def _vec3(cls, v, info):
+        return _check_vec3(v, info.field_name)
+
+    @field_validator("seq")
+    @classmethod
+    def _seq(cls, v):
+        if v is not None and len(v) != 2:
+            raise ValueError(f"seq needs [first, last], got {len(v)} values")
+        return v
+
+
+class StationLine(Station):
+    """A station added after the header: ``{"kind": "station", "id": "S2", ...}``."""
+
+    kind: Literal["station"] = "station"
+    id: str = Field(min_length=1)
+
+
+class Note(_Model):
+    kind: Literal["note"] = "note"
+    time: str = Field(default_factory=now_iso)
+    text: str
+
+
+class Event(BaseModel):
+    """A sensor disconnect/reconnect or session event; free-form extra fields are kept."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: Literal["event"] = "event"
+    time: str = Field(default_factory=now_iso)
+    event: str
+
+
+@dataclass
+class CaptureLog:
+    """A capture log read back from disk."""
+
+    path: Path
+    header: Header
+    stations: dict[str, Station] = field(default_factory=dict)
+    plates: dict[str, Plate] = field(default_factory=dict)
+    captures: list[Capture] = field(default_factory=list)
+    notes: list[Note] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def mode(self) -> str:
+        return self.header.mode
+
+    def clean_captures(self) -> list[Capture]:
+        """Captures without flags (what calibration uses by default)."""
+        return [c for c in self.captures if not c.flags]
+
+
+def _dump(model: BaseModel) -> str:
+    data = model.model_dump(exclude_none=True)  # python mode: keeps NaN visible to json
+    try:
+        return json.dumps(data, allow_nan=False, separators=(", ", ": ")) + "\n"
+    except ValueError as exc:  # NaN/inf slipped in through a free-form event field
+        raise CaptureLogError(f"cannot write a non-finite number: {exc}") from None
+
+
+def _fsync_dir(path: Path) -> None:
+    # Make the new directory entry durable too, not just the file's data.
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _major(version: int | str) -> int | None:
+    if isinstance(version, bool):
+        return None
+    if isinstance(version, int):
+        return version
+    try:
+        return int(str(version).split(".", 1)[0])
+    except ValueError:
+        return None
+
+
+class CaptureLogWriter:
+    """Appends lines to a new capture log; every line is flushed and fsync'ed on return.
+
+    ``CaptureLogWriter(path, header)`` creates the file (it must not exist) and writes the
+    header. ``CaptureLogWriter.resume(path)`` reopens an existing log for appending (dropping
+    a torn final line first). Raises ``CaptureLogError`` for invalid records and
+    ``OSError`` for I/O failures.
+    """
+
+    def __init__(self, path: str | os.PathLike, header: Header, *, _resume: bool = False):
+        self.path = Path(path)
+        self._stations: set[str] = set(header.stations)
+        self._header = header
+        self._last_id = -1
+        if _resume:
+            self._file = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+            return
+        if header.format != FORMAT or _major(header.version) != VERSION:
+            raise CaptureLogError(f"{self.path}: can only write {FORMAT} version {VERSION}")
+        for sid, st in header.stations.items():
+            if st.plate is not None and st.plate not in header.plates:
+                raise CaptureLogError(f"{self.path}: station {sid!r} names unknown plate")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115
+        _fsync_dir(self.path.parent)
+        self._write(_dump(header))
+
+    @classmethod
+    def resume(cls, path: str | os.PathLike) -> CaptureLogWriter:
+        """Reopen an existing log for appending; a torn final line is cut off first."""
+        path = Path(path)
+        log = read_capture_log(path)
+        raw = path.read_bytes()
+        if raw and not raw.endswith(b"\n"):
+            # Cut the torn tail so the next line starts clean.
+            keep = raw.rfind(b"\n") + 1
+            with open(path, "r+b") as f:
+                f.truncate(keep)
+                f.flush()
+                os.fsync(f.fileno())
+        writer = cls(path, log.header, _resume=True)
+        writer._stations = set(log.stations)
+        writer._last_id = max((c.id for c in log.captures), default=-1)
+        return writer
+
+    @property
+    def header(self) -> Header:
+        return self._header
+
+    @property
+    def stations(self) -> set[str]:
+        return set(self._stations)
+
+    @property
+    def next_capture_id(self) -> int:
+        return self._last_id + 1
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def _write(self, line: str) -> None:
+        if self._file.closed:
+            raise CaptureLogError(f"{self.path}: log is closed")
+        self._file.write(line)
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def add_station(self, station_id: str, station: Station) -> None:
+        """Declare a station after the header (must precede its first capture)."""
+        if station_id in self._stations:
+            raise CaptureLogError(f"{self.path}: station {station_id!r} already exists")
+        line = StationLine(id=station_id, **station.model_dump())
+        self._write(_dump(line))
+        self._stations.add(station_id)
+
+    def append_capture(self, capture: Capture) -> None:
+        """Write one capture; its station must be declared and its id larger than the last."""
+        if capture.station not in self._stations:
+            raise CaptureLogError(
+                f"{self.path}: capture {capture.id} names unknown station {capture.station!r}"
+            )
+        if capture.id <= self._last_id:
+            raise CaptureLogError(
+                f"{self.path}: capture id {capture.id} is not above the last id {self._last_id}"
+            )
+        self._write(_dump(capture))
+        self._last_id = capture.id
+
+    def note(self, text: str) -> Note:
+        note = Note(text=text)
+        self._write(_dump(note))
+        return note
+
+    def event(self, **fields: Any) -> Event:
+        """Write ``{"kind": "event", "time": ..., **fields}`` (``event=`` names what happened)."""
+        ev = Event(**fields)
+        self._write(_dump(ev))
+        return ev
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+    def __enter__(self) -> CaptureLogWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _validation_message(exc: ValidationError) -> str:
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or '(line)'}: {e['msg']}" for e in exc.errors()
+    )
+
+
+def read_capture_log(path: str | os.PathLike) -> CaptureLog:
+    """Read and validate a capture log.
+
+    Raises ``CaptureLogError`` (naming file and line) for a missing or malformed header, an
+    unknown format, a newer major version, an invalid line, or a capture naming an undeclared
+    station; ``OSError`` if the file cannot be read. A torn final line (cut short by a crash)
+    is dropped with a warning in ``.warnings``.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        # Only a torn multi-byte tail is tolerable; decode what precedes the last newline.
+        last_nl = raw.rfind(b"\n")
+        try:
+            text = raw[: last_nl + 1].decode("utf-8") + raw[last_nl + 1 :].decode(
+                "utf-8", errors="replace"
+            )
+        except UnicodeDecodeError:
+            raise CaptureLogError(f"{path}: not UTF-8 text ({exc})") from None
+    lines = text.split("\n")
+    ends_with_newline = text.endswith("\n")
+    if ends_with_newline:
+        lines.pop()
+    log: CaptureLog | None = None
+    last_index = len(lines) - 1
+    for index, line in enumerate(lines):
+        lineno = index + 1
+        where = f"{path}:{lineno}"
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if index == last_index:
+                log_warn = f"{where}: ignored a torn final line ({exc.msg})"
+                if log is None:
+                    raise CaptureLogError(f"{where}: the header line is incomplete") from None
+                log.warnings.append(log_warn)
+                break
+            raise CaptureLogError(f"{where}: not JSON: {exc.msg}") from None
+        if not isinstance(obj, dict):
+            raise CaptureLogError(f"{where}: expected a JSON object, got {type(obj).__name__}")
+        kind = obj.get("kind")
+        if log is None:
+            if kind != "header":
+                raise CaptureLogError(f"{where}: the first line must be the header, got {kind!r}")
+            fmt = obj.get("format")
+            if fmt != FORMAT:
+                raise CaptureLogError(f"{where}: unknown format {fmt!r} (expected {FORMAT!r})")
+            major = _major(obj.get("version"))
+            if major is None:
+                raise CaptureLogError(f"{where}: version: not a version: {obj.get('version')!r}")
+            if major > VERSION:
+                raise CaptureLogError(
+                    f"{where}: version {obj.get('version')} is newer than this reader "
+                    f"(supports {VERSION}); upgrade lvdt-calib"
+                )
+            try:
+                header = Header.model_validate(obj)
+            except ValidationError as exc:
+                raise CaptureLogError(f"{where}: header: {_validation_message(exc)}") from None
+            log = CaptureLog(
+                path=path,
+                header=header,
+                stations=dict(header.stations),
+                plates=dict(header.plates),
+            )
+            continue
+        try:
+            if kind == "capture":
+                cap = Capture.model_validate(obj)
+                if cap.station not in log.stations:
+                    raise CaptureLogError(
+                        f"{where}: capture {cap.id} names station {cap.station!r}, "
+                        "which no header entry or earlier station line declares"
+                    )
+                log.captures.append(cap)
+            elif kind == "station":
+                st = StationLine.model_validate(obj)
+                log.stations[st.id] = Station.model_validate(
+                    st.model_dump(exclude={"kind", "id"})
+                )
+            elif kind == "note":
+                log.notes.append(Note.model_validate(obj))
+            elif kind == "event":
+                log.events.append(Event.model_validate(obj))
+            elif kind == "header":
+                raise CaptureLogError(f"{where}: a second header line")
+            elif not isinstance(kind, str):
+                raise CaptureLogError(f"{where}: kind: missing or not a string")
+            # other kinds: skipped (forward compatible)
+        except ValidationError as exc:
+            raise CaptureLogError(f"{where}: {kind}: {_validation_message(exc)}") from None
+    if log is None:
+        raise CaptureLogError(f"{path}:1: empty file, no header")
+    return log
+
+
+# --- CSV interchange -------------------------------------------------------------------
+
+XYZ_COLUMNS = ("x_mm", "y_mm", "z_mm")
+
+
+def csv_columns(n_joints: int) -> list[str]:
+    return ["id", "station", *(f"q{i + 1}" for i in range(n_joints)), *XYZ_COLUMNS]
+
+
+def export_csv(
+    log: CaptureLog, out: str | os.PathLike | io.TextIOBase, *, include_flagged: bool = False
+) -> int:
+    """Write the log's captures as CSV (``id,station,q1..qN,x_mm,y_mm,z_mm``).
+
+    Flagged captures are left out unless ``include_flagged``. Returns the row count. Raises
+    ``CaptureLogError`` if the captures disagree on the joint count.
+    """
+    captures = log.captures if include_flagged else log.clean_captures()
+    counts = {len(c.joints_deg) for c in captures}
+    if len(counts) > 1:
+        raise CaptureLogError(f"{log.path}: captures have different joint counts {sorted(counts)}")
+    n_joints = counts.pop() if counts else 0
+    rows = [
+        [c.id, c.station, *(repr(q) for q in c.joints_deg), *(repr(v) for v in c.xyz_mm)]
+        for c in captures
+    ]
+
+    def _write(f) -> None:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(csv_columns(n_joints))
+        w.writerows(rows)
+
+    if isinstance(out, io.TextIOBase):
+        _write(out)
+    else:
+        with open(out, "w", encoding="utf-8", newline="") as f:
+            _write(f)
+    return len(rows)
+
+
+def read_csv_captures(path: str | os.PathLike) -> list[Capture]:
+    """Parse a CSV of ``id,station,q1..qN,x_mm,y_mm,z_mm`` rows into captures.
+
+    Column order of the joints follows their numbers; extra columns are ignored. Raises
+    ``CaptureLogError`` naming the file, line and column for any bad cell.
+    """
+    path = Path(path)
+    with open(path, encoding="utf-8-sig", newline="") as f:
+        reader = csv.reader(f)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise CaptureLogError(f"{path}:1: empty CSV file") from None
+        missing = [c for c in ("id", "station", *XYZ_COLUMNS) if c not in header]
+        if missing:
+            raise CaptureLogError(f"{path}:1: missing column(s) {', '.join(missing)}")
+        joint_cols = sorted(
+            (int(h[1:]), i) for i, h in enumerate(header) if h[:1] == "q" and h[1:].isdigit()
+        )
+        if not joint_cols:
+            raise CaptureLogError(f"{path}:1: no joint columns q1..qN")
+        numbers = [n for n, _ in joint_cols]
+        if numbers != list(range(1, len(numbers) + 1)):
+            raise CaptureLogError(f"{path}:1: joint columns must be q1..q{len(numbers)}")
+        col = {h: i for i, h in enumerate(header)}
+        captures: list[Capture] = []
+        time = now_iso()
+        for row in reader:
+            lineno = reader.line_num
+            if not any(cell.strip() for cell in row):
+                continue
+            if len(row) < len(header):
+                raise CaptureLogError(
+                    f"{path}:{lineno}: {len(row)} cells, the header has {len(header)}"
+                )
+
+            def num(name: str, index: int, *, lineno: int = lineno, row: list = row) -> float:
+                cell = row[index].strip()
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise CaptureLogError(
+                        f"{path}:{lineno}: column {name}: not a number: {cell!r}"
+                    ) from None
+                if not math.isfinite(value):
+                    raise CaptureLogError(f"{path}:{lineno}: column {name}: not finite: {cell}")
+                return value
+
+            id_cell = row[col["id"]].strip()
+            try:
+                cap_id = int(id_cell)
+            except ValueError:
+                raise CaptureLogError(
+                    f"{path}:{lineno}: column id: not an integer: {id_cell!r}"
+                ) from None
+            station = row[col["station"]].strip()
+            if not station:
+                raise CaptureLogError(f"{path}:{lineno}: column station: empty")
+            try:
+                captures.append(
+                    Capture(
+                        id=cap_id,
+                        time=time,
+                        station=station,
+                        joints_deg=[num(f"q{n}", i) for n, i in joint_cols],
+                        xyz_mm=[num(c, col[c]) for c in XYZ_COLUMNS],
+                        n=1,
+                    )
+                )
+            except ValidationError as exc:
+                raise CaptureLogError(f"{path}:{lineno}: {_validation_message(exc)}") from None
+    ids = [c.id for c in captures]
+    if len(set(ids)) != len(ids):
+        raise CaptureLogError(f"{path}: duplicate capture ids")
+    return captures
+
+
+def import_csv(
+    csv_path: str | os.PathLike,
+    log_path: str | os.PathLike,
+    *,
+    mode: Mode = "laser_tracker",
+    robot: str | None = None,
+    stations: dict[str, Station] | None = None,
+    software: str | None = None,
+) -> CaptureLog:
+    """Convert a CSV of joints and points into a new capture log (``laser_tracker`` by default).
+
+    Stations named in the CSV but not in ``stations`` get a default (unknown) pose that
+    calibration identifies. Captures are written in id order. Returns the log read back.
+    """
+    captures = sorted(read_csv_captures(csv_path), key=lambda c: c.id)
+    declared = dict(stations or {})
+    for c in captures:
+        declared.setdefault(c.station, Station())
+    if software is None:
+        from lvdt_daemon import __version__
+
+        software = f"lvdt-daemon {__version__} (import {Path(csv_path).name})"
+    header = Header(mode=mode, robot=robot, stations=declared, software=software)
+    with CaptureLogWriter(log_path, header) as writer:
+        for c in captures:
+            writer.append_capture(c)
+    return read_capture_log(log_path)
+
