@@ -1,0 +1,206 @@
+"""Forward kinematics and analytic Jacobians, vectorised over poses.
+
+Parameter vector ``p`` (length ``P = 6 n + 3``): per link, in joint order,
+``alpha, a, beta, b, theta, d`` (angles rad, lengths mm), then ``tool_x, tool_y, tool_z`` (mm).
+Joint arrays ``q_rad`` are ``(m, n)``: m poses of an n-joint robot. The only Python loops run
+over joints (n is small), never over poses.
+
+Each link is the chain of elementary motions ``Rx(alpha) Tx(a) Ry(beta) Ty(b) Rz(q+theta)
+Tz(d)``; the derivative of the tool point p with respect to a rotation about a unit axis u
+through a point o is ``u x (p - o)`` and with respect to a translation along u is ``u``, with
+u and o taken in the base frame at the place of that motion in the chain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib.robot_model import ANGLE_FIELDS, LINK_FIELDS, LINK_KEYS, TOOL_FIELDS, RobotModel
+
+_NF = len(LINK_FIELDS)  # parameters per link
+_I_ALPHA, _I_A, _I_BETA, _I_B, _I_THETA, _I_D = range(_NF)
+
+
+def parameter_names(model: RobotModel) -> list[str]:
+    """Names of the entries of the parameter vector: ``alpha1 ... d6, tool_x, tool_y, tool_z``."""
+    names = [f"{f}{i}" for i in range(1, model.n_joints + 1) for f in LINK_FIELDS]
+    return names + [f"tool_{f}" for f in TOOL_FIELDS]
+
+
+def describe_parameter(name: str) -> str:
+    """Human wording of a parameter name: ``"d3"`` -> ``"d of joint 3"``."""
+    if name.startswith("tool_"):
+        return f"tool {name[5:]}"
+    field = name.rstrip("0123456789")
+    return f"{field} of joint {name[len(field):]}"
+
+
+def parameter_is_angle(model: RobotModel) -> np.ndarray:
+    """``(P,)`` bool: True where the parameter is an angle (rad), False for lengths (mm)."""
+    link = [f in ANGLE_FIELDS for f in LINK_FIELDS]
+    return np.array(link * model.n_joints + [False] * len(TOOL_FIELDS))
+
+
+def free_mask(model: RobotModel) -> np.ndarray:
+    """``(P,)`` bool: the parameters the model file's ``free`` lists let calibration change."""
+    mask = [f in link.free for link in model.links for f in LINK_FIELDS]
+    return np.array(mask + [f in model.tool.free for f in TOOL_FIELDS])
+
+
+def model_to_vector(model: RobotModel) -> np.ndarray:
+    """``(P,)`` parameter vector of ``model`` (angles rad, lengths mm)."""
+    p = np.empty(_NF * model.n_joints + 3)
+    for i, link in enumerate(model.links):
+        for k, f in enumerate(LINK_FIELDS):
+            v = link.value(f)
+            p[_NF * i + k] = np.deg2rad(v) if f in ANGLE_FIELDS else v
+    p[-3:] = model.tool.xyz_mm
+    return p
+
+
+def vector_to_model(model: RobotModel, p: np.ndarray) -> RobotModel:
+    """A copy of ``model`` with the values of ``p`` (``(P,)``, rad/mm); limits, free lists kept."""
+    from dataclasses import replace
+
+    p = np.asarray(p, dtype=float)
+    if p.shape != (_NF * model.n_joints + 3,):
+        raise CalibError(
+            f"parameter vector has shape {p.shape}, expected ({_NF * model.n_joints + 3},)"
+        )
+    links = []
+    for i, link in enumerate(model.links):
+        values = {}
+        for k, f in enumerate(LINK_FIELDS):
+            v = float(p[_NF * i + k])
+            values[LINK_KEYS[f]] = float(np.rad2deg(v)) if f in ANGLE_FIELDS else v
+        links.append(replace(link, **values))
+    tool = replace(model.tool, x_mm=float(p[-3]), y_mm=float(p[-2]), z_mm=float(p[-1]))
+    return replace(model, links=tuple(links), tool=tool)
+
+
+def _check_q(model: RobotModel, q_rad) -> np.ndarray:
+    q = np.asarray(q_rad, dtype=float)
+    if q.ndim == 1:
+        q = q[None, :]
+    if q.ndim != 2 or q.shape[1] != model.n_joints:
+        raise CalibError(
+            f"joint array has shape {np.shape(q_rad)}, expected (m, {model.n_joints}) "
+            f"for robot {model.name!r}"
+        )
+    return q
+
+
+def _rx(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[1, 0, 0, 0], [0, c, -s, 0], [0, s, c, 0], [0, 0, 0, 1.0]])
+
+
+def _ry(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    return np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
+
+
+def _trans(x: float, y: float, z: float) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+def _rz_tz(angle: np.ndarray, d: float) -> np.ndarray:
+    """``(m, 4, 4)`` stack of ``Rz(angle) Tz(d)``."""
+    c, s = np.cos(angle), np.sin(angle)
+    t = np.zeros(angle.shape + (4, 4))
+    t[..., 0, 0] = c
+    t[..., 0, 1] = -s
+    t[..., 1, 0] = s
+    t[..., 1, 1] = c
+    t[..., 2, 2] = 1.0
+    t[..., 2, 3] = d
+    t[..., 3, 3] = 1.0
+    return t
+
+
+def _chain(p: np.ndarray, q: np.ndarray):
+    """Walk the chain; yield per link the frames the Jacobian needs, each ``(m, 4, 4)``.
+
+    Yields ``(before, after_a, frame)``: the frame before the link (frame i-1), the frame
+    after ``Rx(alpha) Tx(a)`` (where beta, b act), and joint frame i.
+    """
+    m, n = q.shape
+    frame = np.broadcast_to(np.eye(4), (m, 4, 4))
+    for i in range(n):
+        alpha, a, beta, b, theta, d = p[_NF * i : _NF * (i + 1)]
+        before = frame
+        after_a = before @ (_rx(alpha) @ _trans(a, 0.0, 0.0))
+        before_z = after_a @ (_ry(beta) @ _trans(0.0, b, 0.0))
+        frame = before_z @ _rz_tz(q[:, i] + theta, d)
+        yield before, after_a, frame
+
+
+def _params(model: RobotModel, p: np.ndarray | None) -> np.ndarray:
+    return model_to_vector(model) if p is None else np.asarray(p, dtype=float)
+
+
+def forward_frames(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
+    """``(m, n, 4, 4)``: every joint frame in the robot base frame (mm) for ``q_rad`` ``(m, n)``.
+
+    ``p`` overrides the model's parameter vector (``(P,)``, see module doc).
+    """
+    q = _check_q(model, q_rad)
+    frames = [f for _, _, f in _chain(_params(model, p), q)]
+    return np.stack(frames, axis=1)
+
+
+def forward_points(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
+    """``(m, 3)``: the tool point in the robot base frame, mm, for ``q_rad`` ``(m, n)``."""
+    q = _check_q(model, q_rad)
+    pv = _params(model, p)
+    *_, (_, _, last) = _chain(pv, q)
+    return last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
+
+
+def _jacobians(model: RobotModel, q: np.ndarray, pv: np.ndarray, *, params: bool):
+    """Tool point ``(m, 3)`` and its Jacobian w.r.t. parameters ``(m, 3, P)`` or joints."""
+    m, n = q.shape
+    links = list(_chain(pv, q))
+    last = links[-1][2]
+    point = last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
+    if not params:
+        jac = np.empty((m, 3, n))
+        for i, (_, _, frame) in enumerate(links):
+            z, o = frame[:, :3, 2], frame[:, :3, 3]
+            jac[:, :, i] = np.cross(z, point - (o - pv[_NF * i + _I_D] * z))
+        return point, jac
+    jac = np.empty((m, 3, pv.size))
+    for i, (before, after_a, frame) in enumerate(links):
+        col = _NF * i
+        x, o_prev = before[:, :3, 0], before[:, :3, 3]
+        y, o_a = after_a[:, :3, 1], after_a[:, :3, 3]
+        z = frame[:, :3, 2]
+        o_z = frame[:, :3, 3] - pv[col + _I_D] * z  # origin where Rz(q+theta) acts
+        jac[:, :, col + _I_ALPHA] = np.cross(x, point - o_prev)
+        jac[:, :, col + _I_A] = x
+        jac[:, :, col + _I_BETA] = np.cross(y, point - o_a)
+        jac[:, :, col + _I_B] = y
+        jac[:, :, col + _I_THETA] = np.cross(z, point - o_z)
+        jac[:, :, col + _I_D] = z
+    jac[:, :, -3:] = last[:, :3, :3]
+    return point, jac
+
+
+def parameter_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
+    """``(m, 3, P)``: d(tool point, mm)/d(parameters, rad or mm) for ``q_rad`` ``(m, n)``."""
+    return points_and_parameter_jacobian(model, q_rad, p=p)[1]
+
+
+def points_and_parameter_jacobian(
+    model: RobotModel, q_rad, *, p: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tool points ``(m, 3)`` mm and ``parameter_jacobian`` ``(m, 3, P)`` from one chain walk."""
+    return _jacobians(model, _check_q(model, q_rad), _params(model, p), params=True)
+
+
+def joint_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
+    """``(m, 3, n)``: d(tool point, mm)/d(q, rad) for ``q_rad`` ``(m, n)`` (for IK)."""
+    return _jacobians(model, _check_q(model, q_rad), _params(model, p), params=False)[1]

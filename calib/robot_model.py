@@ -1,0 +1,295 @@
+"""Robot model files (``lvdt-robot`` TOML v1, ``shared/spec/robot-model.md``): load, validate, save.
+
+This module is the one owner of the format. A model is modified Denavit-Hartenberg (Craig) with
+Hayati's ``beta``; link row i is the transform from frame i-1 (row 1: the robot base frame) to
+joint frame i::
+
+    T_i = Rx(alpha_i) Tx(a_i) Ry(beta_i) Ty(b_i) Rz(q_i + theta_i) Tz(d_i)
+
+and the tool point is a translation in the last joint frame. Values are kept as in the file
+(degrees, millimetres); ``calib.kinematics`` converts to radians.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from calib.errors import CalibError
+
+FORMAT = "lvdt-robot"
+VERSION = 1
+
+#: Link fields that calibration may change, in parameter-vector order.
+LINK_FIELDS: tuple[str, ...] = ("alpha", "a", "beta", "b", "theta", "d")
+#: Tool fields that calibration may change.
+TOOL_FIELDS: tuple[str, ...] = ("x", "y", "z")
+#: File key of each link field (unit in the name).
+LINK_KEYS: dict[str, str] = {
+    "alpha": "alpha_deg",
+    "a": "a_mm",
+    "beta": "beta_deg",
+    "b": "b_mm",
+    "theta": "theta_deg",
+    "d": "d_mm",
+}
+ANGLE_FIELDS = frozenset({"alpha", "beta", "theta"})
+_LINK_ALLOWED = frozenset(LINK_KEYS.values()) | {"q_min_deg", "q_max_deg", "free"}
+_TOOL_ALLOWED = frozenset({"x_mm", "y_mm", "z_mm", "free"})
+_TOP_ALLOWED = frozenset({"format", "version", "name", "link", "tool", "provenance"})
+
+
+@dataclass(frozen=True)
+class Link:
+    """One modified-DH row: lengths in mm, angles and joint limits in degrees."""
+
+    alpha_deg: float = 0.0
+    a_mm: float = 0.0
+    beta_deg: float = 0.0
+    b_mm: float = 0.0
+    theta_deg: float = 0.0
+    d_mm: float = 0.0
+    q_min_deg: float = -180.0
+    q_max_deg: float = 180.0
+    free: tuple[str, ...] = ()
+
+    def value(self, name: str) -> float:
+        """The field ``name`` (one of ``LINK_FIELDS``) in file units (deg or mm)."""
+        return float(getattr(self, LINK_KEYS[name]))
+
+
+@dataclass(frozen=True)
+class Tool:
+    """The tool point (ball centre or tracker target) in the last joint frame, mm."""
+
+    x_mm: float = 0.0
+    y_mm: float = 0.0
+    z_mm: float = 0.0
+    free: tuple[str, ...] = ()
+
+    @property
+    def xyz_mm(self) -> tuple[float, float, float]:
+        return (self.x_mm, self.y_mm, self.z_mm)
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A serial robot: its links in order, its tool point, and provenance (free-form).
+
+    ``provenance`` is the optional ``[provenance]`` table that a calibrated file carries
+    (source logs, date, residual figures); it does not affect the kinematics.
+    """
+
+    name: str
+    links: tuple[Link, ...]
+    tool: Tool = Tool()
+    provenance: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.links)
+
+    def with_free(
+        self, link_free: Mapping[int, tuple[str, ...]] | None = None, tool_free=None
+    ) -> RobotModel:
+        """A copy with other ``free`` lists; ``link_free`` maps a 1-based joint to its list."""
+        links = list(self.links)
+        for joint, names in (link_free or {}).items():
+            _check_names(names, LINK_FIELDS, f"joint {joint} free")
+            links[joint - 1] = replace(links[joint - 1], free=tuple(names))
+        tool = self.tool
+        if tool_free is not None:
+            _check_names(tool_free, TOOL_FIELDS, "tool free")
+            tool = replace(tool, free=tuple(tool_free))
+        return replace(self, links=tuple(links), tool=tool)
+
+
+def _check_names(names, allowed, where: str) -> None:
+    for n in names:
+        if n not in allowed:
+            raise CalibError(f"{where}: unknown field {n!r} (allowed: {', '.join(allowed)})")
+
+
+class _Reader:
+    """Validates one parsed file, naming the file and the field in every error."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, where: str, msg: str) -> CalibError:
+        return CalibError(f"{self.source}: {where}: {msg}")
+
+    def unknown_keys(self, table: Mapping[str, Any], allowed, where: str) -> None:
+        extra = sorted(set(table) - set(allowed))
+        if extra:
+            raise self.fail(
+                where, f"unknown key(s) {', '.join(extra)} (allowed: {', '.join(sorted(allowed))})"
+            )
+
+    def number(self, table: Mapping[str, Any], key: str, where: str, default: float) -> float:
+        if key not in table:
+            return default
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.fail(f"{where}.{key}", f"must be a number, got {v!r}")
+        if not math.isfinite(v):
+            raise self.fail(f"{where}.{key}", f"must be finite, got {v!r}")
+        return float(v)
+
+    def free(self, table: Mapping[str, Any], allowed, where: str) -> tuple[str, ...]:
+        v = table.get("free", [])
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise self.fail(f"{where}.free", f"must be a list of field names, got {v!r}")
+        for name in v:
+            if name not in allowed:
+                raise self.fail(
+                    f"{where}.free", f"unknown field {name!r} (allowed: {', '.join(allowed)})"
+                )
+        if len(set(v)) != len(v):
+            raise self.fail(f"{where}.free", f"repeated field in {v!r}")
+        return tuple(v)
+
+    def link(self, table: Any, index: int) -> Link:
+        where = f"link[{index}] (joint {index + 1})"
+        if not isinstance(table, dict):
+            raise self.fail(where, "must be a table")
+        self.unknown_keys(table, _LINK_ALLOWED, where)
+        values = {key: self.number(table, key, where, 0.0) for key in LINK_KEYS.values()}
+        q_min = self.number(table, "q_min_deg", where, -180.0)
+        q_max = self.number(table, "q_max_deg", where, 180.0)
+        if q_min >= q_max:
+            raise self.fail(where, f"q_min_deg ({q_min}) must be below q_max_deg ({q_max})")
+        return Link(
+            **values, q_min_deg=q_min, q_max_deg=q_max, free=self.free(table, LINK_FIELDS, where)
+        )
+
+    def tool(self, table: Any) -> Tool:
+        if not isinstance(table, dict):
+            raise self.fail("tool", "must be a table")
+        self.unknown_keys(table, _TOOL_ALLOWED, "tool")
+        return Tool(
+            x_mm=self.number(table, "x_mm", "tool", 0.0),
+            y_mm=self.number(table, "y_mm", "tool", 0.0),
+            z_mm=self.number(table, "z_mm", "tool", 0.0),
+            free=self.free(table, TOOL_FIELDS, "tool"),
+        )
+
+    def model(self, doc: Mapping[str, Any]) -> RobotModel:
+        self.unknown_keys(doc, _TOP_ALLOWED, "top level")
+        if doc.get("format") != FORMAT:
+            raise self.fail("format", f"must be {FORMAT!r}, got {doc.get('format')!r}")
+        version = doc.get("version")
+        if version != VERSION:
+            raise self.fail("version", f"this reader knows version {VERSION}, got {version!r}")
+        name = doc.get("name", "")
+        if not isinstance(name, str):
+            raise self.fail("name", f"must be a string, got {name!r}")
+        links = doc.get("link")
+        if not isinstance(links, list) or not links:
+            raise self.fail("link", "at least one [[link]] table is required")
+        provenance = doc.get("provenance", {})
+        if not isinstance(provenance, dict):
+            raise self.fail("provenance", "must be a table")
+        return RobotModel(
+            name=name,
+            links=tuple(self.link(t, i) for i, t in enumerate(links)),
+            tool=self.tool(doc.get("tool", {})),
+            provenance=provenance,
+        )
+
+
+def parse_robot_model(text: str, *, source: str = "<string>") -> RobotModel:
+    """Parse and validate model text; ``source`` names it in errors. Raises ``CalibError``."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CalibError(f"{source}: not valid TOML: {exc}") from None
+    return _Reader(source).model(doc)
+
+
+def load_robot_model(path: str | Path) -> RobotModel:
+    """Load a robot model file. Raises ``CalibError`` (naming file and field) or ``OSError``."""
+    path = Path(path)
+    return parse_robot_model(path.read_text(encoding="utf-8"), source=str(path))
+
+
+def _fmt(v: float) -> str:
+    """Shortest text that reads back as the same float (TOML float syntax)."""
+    text = repr(float(v))
+    return text if ("." in text or "e" in text or "n" in text) else text + ".0"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return _fmt(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"provenance value {v!r} cannot be written to TOML")
+
+
+def robot_model_to_toml(model: RobotModel, *, provenance: Mapping[str, Any] | None = None) -> str:
+    """The file text for ``model``: the spec's structure, provenance first (comments + table).
+
+    ``provenance`` (flat mapping of str to str/number/bool/list) replaces the model's own.
+    """
+    prov = dict(model.provenance if provenance is None else provenance)
+    lines: list[str] = []
+    if prov:
+        lines.append("# Calibrated robot model written by lvdt-calib.")
+        lines += [f"# {k}: {v}" for k, v in prov.items() if not isinstance(v, dict)]
+        lines.append("")
+    lines += [f'format = "{FORMAT}"', f"version = {VERSION}", f"name = {_toml_value(model.name)}"]
+    if prov:
+        lines += ["", "[provenance]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in prov.items() if not isinstance(v, dict)]
+    for i, link in enumerate(model.links, start=1):
+        lines += ["", f"[[link]]  # joint {i}"]
+        lines += [f"{key} = {_fmt(link.value(name))}" for name, key in LINK_KEYS.items()]
+        lines += [f"q_min_deg = {_fmt(link.q_min_deg)}", f"q_max_deg = {_fmt(link.q_max_deg)}"]
+        lines.append(f"free = {_toml_value(list(link.free))}")
+    t = model.tool
+    lines += ["", "[tool]", f"x_mm = {_fmt(t.x_mm)}", f"y_mm = {_fmt(t.y_mm)}"]
+    lines += [f"z_mm = {_fmt(t.z_mm)}", f"free = {_toml_value(list(t.free))}", ""]
+    return "\n".join(lines)
+
+
+def save_robot_model(
+    model: RobotModel, path: str | Path, *, provenance: Mapping[str, Any] | None = None
+) -> Path:
+    """Write ``model`` to ``path`` (same format as loaded) and return the path.
+
+    ``provenance`` records where a calibrated model came from (e.g. ``source_logs``,
+    ``residual_rms_mm``); ``written`` (UTC time) is added when it is given without one.
+    """
+    if provenance is not None and "written" not in provenance:
+        provenance = {"written": datetime.now(UTC).isoformat(timespec="seconds"), **provenance}
+    path = Path(path)
+    path.write_text(robot_model_to_toml(model, provenance=provenance), encoding="utf-8")
+    return path
+
+
+def _shipped(name: str) -> RobotModel:
+    ref = resources.files("calib") / "data" / name
+    return parse_robot_model(ref.read_text(encoding="utf-8"), source=f"calib/data/{name}")
+
+
+def ha06_nominal() -> RobotModel:
+    """The seed paper's Table 1 HA06 (shipped ``calib/data/ha06_nominal.toml``)."""
+    return _shipped("ha06_nominal.toml")
+
+
+def ha06_real() -> RobotModel:
+    """The seed paper's Table 2 "assumed real" HA06 (``calib/data/ha06_real.toml``)."""
+    return _shipped("ha06_real.toml")
