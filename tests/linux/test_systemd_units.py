@@ -312,3 +312,33 @@ def test_can0_network_uses_only_keys_networkd_knows():
         f"{section}.{key}" for section, pairs in parse_ini(CAN_NETWORK).items() for key, _ in pairs
     }
     assert used - known == set()
+
+
+# --- the install steps in the README -----------------------------------------------------
+
+
+def install_section() -> str:
+    readme = (ROOT / "README.md").read_text()
+    start = readme.index("## Install on the cell PC")
+    end = readme.find("\n## ", start + 1)
+    return readme[start : end if end != -1 else None]
+
+
+def test_readme_install_steps_name_the_shipped_files_and_their_destinations():
+    section = install_section()
+    shipped = set(re.findall(r"install (?:-D )?-m 0644 ((?:systemd|udev)/\S+) (\S+)", section))
+    assert {source for source, _ in shipped} == {
+        str(path.relative_to(ROOT))
+        for path in [SERVICE, TCP_DROPIN, SYSUSERS, CAN_NETWORK, ROOT / "udev/90-lvdt-adc.rules"]
+    }
+    destinations = dict(shipped)
+    assert destinations["systemd/lvdtd.service"] == "/etc/systemd/system/lvdtd.service"
+    assert re.fullmatch(r"/etc/sysusers\.d/\w+\.conf", destinations["systemd/lvdt.sysusers.conf"])
+    assert re.fullmatch(
+        r"/etc/systemd/network/[\w-]+\.network", destinations["systemd/80-can0.network"]
+    )
+    assert re.fullmatch(r"/etc/udev/rules\.d/[\w-]+\.rules", destinations["udev/90-lvdt-adc.rules"])
+    # A drop-in only applies from the unit's .d directory, line-wrapped in the README.
+    assert "/etc/systemd/system/lvdtd.service.d/tcp-joints.conf" in section
+    assert "python3 -m venv /opt/lvdt" in section  # where ExecStart looks for lvdtctl
+    assert "systemctl enable --now lvdtd" in section
