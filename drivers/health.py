@@ -22,6 +22,7 @@ class HealthCounters:
     seq_gaps: int = 0
     gap_events: int = 0
     can_error_frames: int = 0
+    ignored_messages: int = 0  # CAN messages with other IDs (normal on a shared bus)
     bus_off: int = 0
     disconnects: int = 0
 

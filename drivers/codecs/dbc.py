@@ -1,0 +1,295 @@
+"""CAN frames through a DBC file (spec/wire-protocols.md section 3).
+
+cantools reads the DBC and supplies each signal's layout (start bit, length, byte order,
+sign, scale, offset). Decoding 180k messages/s through ``Message.decode`` is too slow, so
+``DbcCodec`` compiles the chosen message's layout into one straight-line Python function
+(the way ``dataclasses`` builds ``__init__``); a test checks it against cantools' own decode
+for random payloads. Counts are the channel signals' physical values per the DBC
+(``raw * scale + offset``): integers whenever scale and offset are integral, as in the
+shipped DBC.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from drivers.codecs.sequence import SequenceTracker
+from drivers.errors import ConfigError
+from drivers.health import HealthCounters
+from drivers.sample import Frame
+
+if TYPE_CHECKING:
+    import can
+
+DEFAULT_MESSAGE = "LVDT_SAMPLE"
+# Roles the codec needs -> the shipped DBC's signal names. ``seq`` and ``status`` optional.
+DEFAULT_SIGNALS: dict[str, str] = {
+    "ch0": "ch0_counts",
+    "ch1": "ch1_counts",
+    "ch2": "ch2_counts",
+    "seq": "seq",
+    "status": "status",
+}
+ROLES = ("ch0", "ch1", "ch2", "seq", "status")
+REQUIRED_ROLES = ("ch0", "ch1", "ch2")
+
+# SocketCAN error-frame class bit for bus-off (linux/can/error.h CAN_ERR_BUSOFF).
+CAN_ERR_BUSOFF = 0x00000040
+
+
+def default_dbc_path():
+    """The shipped DBC (``drivers/data/lvdt_adc.dbc``), as an importlib resource."""
+    return resources.files("drivers") / "data" / "lvdt_adc.dbc"
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where one signal sits in the payload, derived from cantools' definition.
+
+    ``shift`` counts from bit 0 of the payload read as a little-endian integer
+    (``little_endian`` signals) or from the last bit of it read big-endian (Motorola).
+    """
+
+    name: str
+    little_endian: bool
+    shift: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+    def to_raw(self, value: float) -> int:
+        """Physical value -> raw integer, clamped to what the field can hold."""
+        raw = round((value - self.offset) / self.scale)
+        return min(max(raw, self.raw_min), self.raw_max)
+
+    def to_physical(self, raw: int) -> int | float:
+        value = raw * self.scale + self.offset
+        return int(value) if _integral(self.scale) and _integral(self.offset) else value
+
+
+def _integral(x: float) -> bool:
+    return float(x).is_integer()
+
+
+def _layout(signal, message_length: int) -> SignalLayout:
+    if signal.is_float:
+        raise ConfigError(f"signal {signal.name!r} is a float signal; channels must be integers")
+    if signal.byte_order == "little_endian":
+        shift = signal.start
+    else:
+        # DBC Motorola start bit = the MSB in "sawtooth" numbering; find its index from the
+        # first bit of the payload, then the LSB's distance from the payload's last bit.
+        msb_index = (signal.start // 8) * 8 + (7 - signal.start % 8)
+        shift = 8 * message_length - (msb_index + signal.length)
+    return SignalLayout(
+        name=signal.name,
+        little_endian=signal.byte_order == "little_endian",
+        shift=shift,
+        length=signal.length,
+        signed=bool(signal.is_signed),
+        scale=float(signal.scale),
+        offset=float(signal.offset),
+    )
+
+
+def _compile_raw_decoder(layouts: list[SignalLayout | None], length: int):
+    """One function ``payload bytes -> tuple of raw ints`` (None for absent roles)."""
+    lines = ["def _decode(data):"]
+    if any(lay is not None and lay.little_endian for lay in layouts):
+        lines.append("    le = _from_bytes(data, 'little')")
+    if any(lay is not None and not lay.little_endian for lay in layouts):
+        lines.append("    be = _from_bytes(data, 'big')")
+    names = []
+    for k, lay in enumerate(layouts):
+        name = f"r{k}"
+        names.append(name)
+        if lay is None:
+            lines.append(f"    {name} = None")
+            continue
+        src = "le" if lay.little_endian else "be"
+        mask = (1 << lay.length) - 1
+        lines.append(f"    {name} = ({src} >> {lay.shift}) & {mask:#x}")
+        if lay.signed:
+            sign = 1 << (lay.length - 1)
+            lines.append(f"    if {name} & {sign:#x}: {name} -= {1 << lay.length:#x}")
+    lines.append(f"    return ({', '.join(names)},)")
+    namespace: dict = {"_from_bytes": int.from_bytes}
+    exec(compile("\n".join(lines), f"<dbc decoder, {length} bytes>", "exec"), namespace)
+    return namespace["_decode"]
+
+
+def _compile_physical(layouts: list[SignalLayout | None]):
+    """raw tuple -> (c0, c1, c2, seq, status) in physical units (seq/status as ints)."""
+    exprs = []
+    for k, lay in enumerate(layouts):
+        if lay is None:
+            exprs.append("None")
+        elif lay.scale == 1.0 and lay.offset == 0.0:
+            exprs.append(f"r[{k}]")
+        elif k >= 3 or (_integral(lay.scale) and _integral(lay.offset)):
+            exprs.append(f"int(r[{k}] * {lay.scale!r} + {lay.offset!r})")
+        else:
+            exprs.append(f"r[{k}] * {lay.scale!r} + {lay.offset!r}")
+    if all(e.startswith("r[") for e in exprs):
+        return None  # raw values are the physical values: skip this step
+    namespace: dict = {}
+    exec(f"def _phys(r):\n    return ({', '.join(exprs)},)", namespace)
+    return namespace["_phys"]
+
+
+class DbcCodec:
+    """Decodes (and, for the simulator, encodes) one DBC message carrying a sample.
+
+    ``dbc``: a path (default: the shipped DBC). ``message``: a message name or frame id
+    (default: ``LVDT_SAMPLE``, or the DBC's only message). ``signals``: role -> signal
+    name for roles ``ch0``, ``ch1``, ``ch2`` (required) and ``seq``, ``status`` (optional),
+    merged over the shipped names. Raises ``ConfigError`` naming the file, message or signal.
+    """
+
+    def __init__(
+        self,
+        dbc: str | Path | None = None,
+        *,
+        message: str | int | None = None,
+        signals: dict[str, str] | None = None,
+        health: HealthCounters | None = None,
+    ) -> None:
+        import cantools
+
+        self.health = health if health is not None else HealthCounters()
+        if dbc is None:
+            with resources.as_file(default_dbc_path()) as path:
+                db = cantools.database.load_file(str(path))
+            self.dbc_path: Path | None = None
+        else:
+            self.dbc_path = Path(dbc)
+            try:
+                db = cantools.database.load_file(str(dbc))
+            except FileNotFoundError:
+                raise ConfigError(f"{dbc}: DBC file not found") from None
+            except Exception as exc:  # cantools raises assorted parse errors
+                raise ConfigError(f"{dbc}: cannot load DBC: {exc}") from None
+        where = str(dbc) if dbc is not None else "shipped DBC"
+        self.message = self._pick_message(db, message, where)
+        if self.message.is_multiplexed():
+            raise ConfigError(f"{where}: message {self.message.name!r} is multiplexed")
+        unknown = set(signals or {}) - set(ROLES)
+        if unknown:
+            raise ConfigError(f"unknown signal roles {sorted(unknown)}; roles are {list(ROLES)}")
+        wanted = {**DEFAULT_SIGNALS, **(signals or {})}
+        by_name = {s.name: s for s in self.message.signals}
+        layouts: list[SignalLayout | None] = []
+        for role in ROLES:
+            name = wanted.get(role)
+            sig = by_name.get(name) if name else None
+            if sig is None:
+                if role in REQUIRED_ROLES or (signals and role in signals):
+                    raise ConfigError(
+                        f"{where}: message {self.message.name!r} has no signal {name!r} for "
+                        f"{role}; its signals are {sorted(by_name)}"
+                    )
+                layouts.append(None)
+            else:
+                layouts.append(_layout(sig, self.message.length))
+        self.layouts = layouts
+        self.frame_id: int = self.message.frame_id
+        self.is_extended_id: bool = self.message.is_extended_frame
+        self.length: int = self.message.length
+        seq_layout = layouts[3]
+        self.seq_modulus = 1 << seq_layout.length if seq_layout is not None else None
+        self._raw = _compile_raw_decoder(layouts, self.length)
+        self._phys = _compile_physical(layouts)
+        self._seq = SequenceTracker(self.seq_modulus or 1, self.health)
+        self._local_seq = 0
+
+    @staticmethod
+    def _pick_message(db, message: str | int | None, where: str):
+        names = sorted(m.name for m in db.messages)
+        try:
+            if isinstance(message, int):
+                return db.get_message_by_frame_id(message)
+            if message is not None:
+                return db.get_message_by_name(message)
+        except KeyError:
+            raise ConfigError(f"{where}: no message {message!r}; it has {names}") from None
+        if len(db.messages) == 1:
+            return db.messages[0]
+        if DEFAULT_MESSAGE in names:
+            return db.get_message_by_name(DEFAULT_MESSAGE)
+        raise ConfigError(f"{where}: several messages {names}; name the one carrying samples")
+
+    def reset(self) -> None:
+        self._seq.reset()
+
+    def decode_values(self, data: bytes) -> tuple:
+        """Payload -> (c0, c1, c2, seq, status); seq/status None when the DBC lacks them."""
+        raw = self._raw(data)
+        return raw if self._phys is None else self._phys(raw)
+
+    def decode(self, msg: can.Message) -> Frame | None:
+        """One message -> a Frame, or None (error frame, other ID, short payload) counted.
+
+        Bus-off error frames are counted in ``health.bus_off``; the source raises on them.
+        """
+        if msg.is_error_frame:
+            self.health.can_error_frames += 1
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                self.health.bus_off += 1
+            return None
+        if msg.arbitration_id != self.frame_id or msg.is_extended_id != self.is_extended_id:
+            self.health.ignored_messages += 1
+            return None
+        data = msg.data
+        if len(data) != self.length:
+            if len(data) < self.length:
+                self.health.malformed += 1
+                return None
+            data = data[: self.length]
+        c0, c1, c2, seq, status = self.decode_values(data)
+        if seq is None:
+            seq = self._local_seq
+            self._local_seq = (seq + 1) & 0xFFFF
+        else:
+            self._seq.update(seq)
+        self.health.frames += 1
+        return Frame(seq, None, (c0, c1, c2), 0 if status is None else status)
+
+    def encode_data(self, frame: Frame) -> bytes:
+        """Frame -> payload (the simulator's side). Counts are clamped to the field widths;
+        the sequence counter wraps to its field."""
+        values = (*frame.counts, frame.seq, frame.status)
+        le = 0
+        be = 0
+        for role, (lay, value) in enumerate(zip(self.layouts, values, strict=True)):
+            if lay is None:
+                continue
+            raw = int(value) if role == 3 else lay.to_raw(value)
+            raw &= (1 << lay.length) - 1
+            if lay.little_endian:
+                le |= raw << lay.shift
+            else:
+                be |= raw << lay.shift
+        le_bytes = le.to_bytes(self.length, "little")
+        be_bytes = be.to_bytes(self.length, "big")
+        return bytes(a | b for a, b in zip(le_bytes, be_bytes, strict=True))
+
+    def encode(self, frame: Frame) -> can.Message:
+        import can
+
+        return can.Message(
+            arbitration_id=self.frame_id,
+            is_extended_id=self.is_extended_id,
+            data=self.encode_data(frame),
+        )

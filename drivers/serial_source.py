@@ -1,0 +1,141 @@
+"""Serial transport (pyserial) behind ``SampleSource``: chunked reads into a pure codec."""
+
+from __future__ import annotations
+
+import errno
+import time
+
+import serial
+
+from drivers.codecs.ascii import AsciiDecoder
+from drivers.codecs.binary import BinaryDecoder
+from drivers.errors import ConfigError, DeviceLost
+from drivers.health import HealthCounters
+from drivers.sample import Sample
+from drivers.sensor_model import SensorModel
+from drivers.source import SampleSource, frames_to_samples
+
+PROTOCOLS = ("binary", "ascii")
+_ERRNO_REASONS = {errno.EIO: "eio", errno.ENODEV: "enodev", errno.ENXIO: "enodev"}
+# A read that returns nothing this long before its timeout is an EOF, not a timeout.
+_EARLY_EMPTY_S = 0.005
+
+
+def make_serial_decoder(
+    protocol: str, health: HealthCounters, *, allow_missing_checksum: bool = False
+) -> BinaryDecoder | AsciiDecoder:
+    """The codec for a serial ``protocol`` name (``binary`` or ``ascii``)."""
+    if protocol == "binary":
+        return BinaryDecoder(health)
+    if protocol == "ascii":
+        return AsciiDecoder(health, allow_missing_checksum=allow_missing_checksum)
+    raise ConfigError(f"unknown serial protocol {protocol!r}; choose one of {list(PROTOCOLS)}")
+
+
+def _lost(exc: BaseException, where: str) -> DeviceLost:
+    """Classify a pyserial/OS error: pyserial wraps the OSError, so look at its context."""
+    code = getattr(exc, "errno", None)
+    context = exc.__context__
+    if code is None and context is not None:
+        # OSError has .errno; termios.error (from reconfiguring the port) has args[0].
+        code = getattr(context, "errno", None)
+        if code is None and context.args and isinstance(context.args[0], int):
+            code = context.args[0]
+    reason = _ERRNO_REASONS.get(code)
+    if reason is None:
+        text = str(exc)
+        reason = "eof" if "no data" in text or "disconnected" in text else "serial_error"
+    return DeviceLost(f"{where}: device lost ({exc})", reason=reason)
+
+
+class SerialSource(SampleSource):
+    """Samples from a serial port. Build with ``SerialSource.open`` (or
+    ``drivers.source.open_serial_source``)."""
+
+    def __init__(
+        self,
+        port: serial.SerialBase,
+        *,
+        protocol: str,
+        sensor: SensorModel,
+        description: str,
+        allow_missing_checksum: bool = False,
+    ) -> None:
+        self.health = HealthCounters()
+        self.sensor = sensor
+        self.protocol = protocol
+        self.description = description
+        self.raw_recorder = None
+        self._decoder = make_serial_decoder(
+            protocol, self.health, allow_missing_checksum=allow_missing_checksum
+        )
+        self._port = port
+        self._timeout: float | None = port.timeout
+
+    @classmethod
+    def open(
+        cls,
+        url: str,
+        *,
+        protocol: str = "binary",
+        baudrate: int = 921600,
+        sensor: SensorModel | None = None,
+        allow_missing_checksum: bool = False,
+    ) -> SerialSource:
+        if protocol not in PROTOCOLS:
+            raise ConfigError(
+                f"unknown serial protocol {protocol!r}; choose one of {list(PROTOCOLS)}"
+            )
+        try:
+            port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
+        except ValueError as exc:  # bad URL scheme or parameter
+            raise ConfigError(f"{url}: {exc}") from None
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceLost(
+                f"{url}: cannot open serial port: {exc}", reason="open_failed"
+            ) from None
+        return cls(
+            port,
+            protocol=protocol,
+            sensor=sensor if sensor is not None else SensorModel.default(),
+            description=f"serial {url} ({protocol}, {baudrate} baud)",
+            allow_missing_checksum=allow_missing_checksum,
+        )
+
+    def _set_timeout(self, seconds: float) -> None:
+        if seconds != self._timeout:
+            self._port.timeout = seconds
+            self._timeout = seconds
+
+    def read(self, timeout: float) -> list[Sample]:
+        port = self._port
+        if not port.is_open:
+            raise DeviceLost(f"{self.description}: port is closed", reason="closed")
+        deadline = time.monotonic() + max(timeout, 0.0)
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.0)
+            started = time.monotonic()
+            try:
+                self._set_timeout(remaining)
+                data = port.read(max(1, port.in_waiting))
+            except (serial.SerialException, OSError) as exc:
+                self.health.disconnects += 1
+                raise _lost(exc, self.description) from None
+            if data:
+                if self.raw_recorder is not None:
+                    self.raw_recorder.write_bytes(data)
+                frames = self._decoder.feed(data)
+                if frames:
+                    return frames_to_samples(frames, self.sensor, time.monotonic_ns(), time.time())
+                continue
+            if remaining - (time.monotonic() - started) > _EARLY_EMPTY_S:
+                # Returned empty well before the timeout: the other end closed (EOF).
+                self.health.disconnects += 1
+                raise DeviceLost(f"{self.description}: end of file", reason="eof")
+            return []
+
+    def close(self) -> None:
+        try:
+            self._port.close()
+        except (serial.SerialException, OSError):
+            pass  # the device may already be gone; closing must not fail

@@ -1,0 +1,138 @@
+"""``SampleSource``: the one small interface the daemon reads samples through.
+
+A source owns a transport (a serial port or a CAN bus) and a codec, and turns what arrives
+into ``Sample``s converted by a ``SensorModel``. ``read(timeout)`` blocks at most ``timeout``
+seconds, returns ``[]`` on timeout and raises ``DeviceLost`` when the device goes away;
+it never spins. The transports are imported only when a source of that kind is opened.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
+
+from drivers.health import HealthCounters
+from drivers.sample import Frame, Sample
+
+if TYPE_CHECKING:
+    import can
+
+    from drivers.sensor_model import SensorModel
+
+
+class RawRecorder(Protocol):
+    """What a source hands its raw input to (see ``drivers.raw_record``)."""
+
+    def write_bytes(self, data: bytes) -> None: ...
+
+    def write_message(self, msg: can.Message) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SampleSource(ABC):
+    """Yields ``Sample``s from one device. Use as a context manager or call ``close()``."""
+
+    health: HealthCounters
+    sensor: SensorModel
+    description: str
+    raw_recorder: RawRecorder | None = None
+
+    @abstractmethod
+    def read(self, timeout: float) -> list[Sample]:
+        """Samples that arrived, waiting up to ``timeout`` s for the first; ``[]`` on timeout.
+
+        Raises ``DeviceLost`` (with ``reason``) when the device disappeared.
+        """
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the transport (idempotent). A raw recorder is not closed here."""
+
+    def __enter__(self) -> SampleSource:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.description}>"
+
+
+def frames_to_samples(
+    frames: Iterable[Frame], sensor: SensorModel, host_monotonic_ns: int, wall_time: float
+) -> list[Sample]:
+    """Stamp frames that arrived together with one receipt time and convert them to xyz."""
+    convert = sensor.convert
+    return [
+        Sample(
+            f.seq,
+            f.device_time_us,
+            host_monotonic_ns,
+            wall_time,
+            f.counts,
+            f.status,
+            *convert(*f.counts),
+        )
+        for f in frames
+    ]
+
+
+def open_serial_source(
+    url: str,
+    *,
+    protocol: str = "binary",
+    baudrate: int = 921600,
+    sensor: SensorModel | None = None,
+    allow_missing_checksum: bool = False,
+) -> SampleSource:
+    """A source on any pyserial URL or device path (``/dev/ttyUSB0``, a pty, ``loop://``,
+    ``socket://host:port``). ``protocol`` is ``binary`` or ``ascii``; ``sensor`` defaults to
+    the shipped nominal sensor file.
+
+    Raises ``DeviceLost(reason="open_failed")`` if the port cannot be opened and
+    ``ConfigError`` for a bad protocol or URL.
+    """
+    from drivers.serial_source import SerialSource
+
+    return SerialSource.open(
+        url,
+        protocol=protocol,
+        baudrate=baudrate,
+        sensor=sensor,
+        allow_missing_checksum=allow_missing_checksum,
+    )
+
+
+def open_can_source(
+    *,
+    interface: str | None = None,
+    channel: str | None = None,
+    sensor: SensorModel | None = None,
+    dbc: str | Path | None = None,
+    message: str | int | None = None,
+    signals: dict[str, str] | None = None,
+    bitrate: int | None = None,
+    bus: can.BusABC | None = None,
+) -> SampleSource:
+    """A source on a python-can bus: ``can.Bus(interface=..., channel=..., bitrate=...)``,
+    or the given ``bus`` (which the source then does not shut down). ``dbc``/``message``/
+    ``signals`` select the layout (default: the shipped DBC, see ``drivers.codecs.dbc``).
+
+    Raises ``DeviceLost(reason="open_failed")`` if the bus cannot be opened and
+    ``ConfigError`` for a bad DBC, message or signal name.
+    """
+    from drivers.can_source import CanSource
+
+    return CanSource.open(
+        interface=interface,
+        channel=channel,
+        sensor=sensor,
+        dbc=dbc,
+        message=message,
+        signals=signals,
+        bitrate=bitrate,
+        bus=bus,
+    )
