@@ -305,8 +305,9 @@ class CaptureLogWriter:
         """Declare a station after the header (must precede its first capture)."""
         if station_id in self._stations:
             raise CaptureLogError(f"{self.path}: station {station_id!r} already exists")
-        line = StationLine(id=station_id, **station.model_dump())
-        self._write(_dump(line))
+        StationLine(id=station_id, **station.model_dump())  # validates the id
+        data = {"kind": "station", "id": station_id, **station.model_dump(exclude_none=True)}
+        self._write(json.dumps(data, allow_nan=False, separators=(", ", ": ")) + "\n")
         self._stations.add(station_id)
 
     def append_capture(self, capture: Capture) -> None:

@@ -1,0 +1,256 @@
+"""Continuous acquisition: one thread reads the device into a bounded ring of recent samples.
+
+The thread opens the source (``source_factory()``), reads with a short timeout, and on
+device loss (``DeviceLost``: EOF, EIO, ENODEV, ENETDOWN, bus-off; or silence longer than
+``silent_timeout_s``) reports ``disconnected``, closes the source and retries every
+``reconnect_interval_s`` (waiting on an Event: no hot loop). Clients never block it: they
+read the ring under a short lock.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from drivers.errors import DeviceLost, LvdtError
+from drivers.health import HealthCounters
+from drivers.sample import Sample
+
+log = logging.getLogger(__name__)
+
+READ_TIMEOUT_S = 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """A sample in the ring; ``gap_before`` marks that samples were lost just before it
+    (the read that delivered it saw the driver's gap counter rise)."""
+
+    sample: Sample
+    gap_before: bool
+
+
+class SampleRing:
+    """A bounded ring of the most recent samples (oldest are overwritten, and counted).
+
+    ``total`` counts every sample ever added; ``overwritten`` those pushed out of the ring.
+    ``clear()`` (on reconnect) empties it so no capture mixes samples across an outage.
+    Thread-safe; ``wait_for_more`` lets a capture sleep until new samples arrive.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self._buf: deque[Entry] = deque(maxlen=capacity)
+        self._cond = threading.Condition()
+        self.total = 0
+        self.overwritten = 0
+
+    def extend(self, samples: list[Sample], *, gap: bool = False) -> None:
+        entries = [Entry(s, gap and i == 0) for i, s in enumerate(samples)]
+        with self._cond:
+            overflow = len(self._buf) + len(entries) - self.capacity
+            if overflow > 0:
+                self.overwritten += overflow
+            self._buf.extend(entries)
+            self.total += len(entries)
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        with self._cond:
+            self._buf.clear()
+            self._cond.notify_all()
+
+    def __len__(self) -> int:
+        return len(self._buf)
+
+    def latest(self) -> Sample | None:
+        with self._cond:
+            return self._buf[-1].sample if self._buf else None
+
+    def window(self, duration_s: float) -> list[Entry]:
+        """Entries whose host time lies within ``duration_s`` of the newest, oldest first."""
+        with self._cond:
+            if not self._buf:
+                return []
+            cutoff = self._buf[-1].sample.host_monotonic_ns - int(duration_s * 1e9)
+            out: list[Entry] = []
+            for entry in reversed(self._buf):
+                if entry.sample.host_monotonic_ns < cutoff:
+                    break
+                out.append(entry)
+        out.reverse()
+        return out
+
+    def rate_hz(self, duration_s: float = 1.0) -> float:
+        """Samples per second over the last ``duration_s`` of host time (0 if too few)."""
+        entries = self.window(duration_s)
+        if len(entries) < 2:
+            return 0.0
+        span = entries[-1].sample.host_monotonic_ns - entries[0].sample.host_monotonic_ns
+        return (len(entries) - 1) / (span / 1e9) if span > 0 else 0.0
+
+    def wait_for_more(self, total_seen: int, timeout: float) -> int:
+        """Sleep until ``total`` exceeds ``total_seen`` or ``timeout`` passes; return total."""
+        with self._cond:
+            self._cond.wait_for(lambda: self.total > total_seen, timeout=timeout)
+            return self.total
+
+
+class Acquisition:
+    """The acquisition thread and the device's state.
+
+    ``state`` is ``"connecting"`` (first open not done yet), ``"connected"`` or
+    ``"disconnected"``; ``reason`` the last loss reason. ``on_state(state, reason)`` is
+    called from the acquisition thread on each change. ``heartbeat_ns`` advances when
+    samples arrive or when the thread is deliberately waiting to retry (the watchdog rule).
+    """
+
+    def __init__(
+        self,
+        source_factory: Callable[[], object],
+        ring: SampleRing,
+        *,
+        reconnect_interval_s: float,
+        silent_timeout_s: float,
+        on_state: Callable[[str, str | None], None] | None = None,
+        device_label: str = "device",
+    ) -> None:
+        self._factory = source_factory
+        self.ring = ring
+        self.reconnect_interval_s = reconnect_interval_s
+        self.silent_timeout_s = silent_timeout_s
+        self._on_state = on_state
+        self.device_label = device_label
+        self.state = "connecting"
+        self.reason: str | None = None
+        self.state_since = time.time()
+        self.connects = 0
+        self.disconnects = 0
+        self.heartbeat_ns = time.monotonic_ns()
+        self._health_closed = HealthCounters()
+        self._source = None
+        self._source_lock = threading.Lock()
+        self._raw_recorder = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.native_id: int | None = None
+
+    # ----- control ------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="lvdtd-acquisition", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    @property
+    def raw_recorder(self):
+        return self._raw_recorder
+
+    @raw_recorder.setter
+    def raw_recorder(self, recorder) -> None:
+        """Hand every raw chunk/message to ``recorder`` (None stops), across reconnects."""
+        with self._source_lock:
+            self._raw_recorder = recorder
+            if self._source is not None:
+                self._source.raw_recorder = recorder
+
+    def health(self) -> dict[str, int]:
+        """Health counters since the daemon started (closed sources plus the open one)."""
+        total = HealthCounters()
+        total.merge(self._health_closed)
+        with self._source_lock:
+            if self._source is not None:
+                total.merge(self._source.health)
+        total.disconnects = max(total.disconnects, self.disconnects)
+        return total.as_dict()
+
+    # ----- the thread ---------------------------------------------------------------------
+
+    def _set_state(self, state: str, reason: str | None) -> None:
+        if state == self.state and reason == self.reason:
+            return
+        self.state, self.reason, self.state_since = state, reason, time.time()
+        if self._on_state is not None:
+            try:
+                self._on_state(state, reason)
+            except Exception:  # a failing listener must not stop acquisition
+                log.exception("state listener failed")
+
+    def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        while not self._stop.is_set():
+            try:
+                source = self._factory()
+            except (LvdtError, OSError) as exc:
+                reason = getattr(exc, "reason", None) or "open_failed"
+                self._lost(f"{reason}: {exc}")
+                continue
+            except Exception as exc:  # a bug in a factory: report it, keep retrying
+                log.exception("opening %s failed", self.device_label)
+                self._lost(f"open_failed: {type(exc).__name__}: {exc}")
+                continue
+            with self._source_lock:
+                self._source = source
+                source.raw_recorder = self._raw_recorder
+            self.ring.clear()
+            self.connects += 1
+            log.info("%s connected", self.device_label)
+            self._set_state("connected", None)
+            reason = self._read_until_lost(source)
+            with self._source_lock:
+                self._source = None
+                self._health_closed.merge(source.health)
+            try:
+                source.close()
+            except Exception:
+                log.exception("closing %s failed", self.device_label)
+            if reason is None:  # stopped
+                break
+            self.disconnects += 1
+            self._lost(reason)
+
+    def _read_until_lost(self, source) -> str | None:
+        """Read until the device is lost (returns the reason) or we are stopped (None)."""
+        last_data = time.monotonic()
+        health = source.health
+        while not self._stop.is_set():
+            gaps_before = health.gap_events
+            try:
+                samples = source.read(READ_TIMEOUT_S)
+            except DeviceLost as exc:
+                return f"{exc.reason}: {exc}"
+            except (LvdtError, OSError) as exc:
+                return f"{getattr(exc, 'reason', 'error')}: {exc}"
+            except Exception as exc:  # a driver bug must not kill the daemon
+                log.exception("reading %s failed", self.device_label)
+                return f"error: {type(exc).__name__}: {exc}"
+            now = time.monotonic()
+            if samples:
+                self.ring.extend(samples, gap=health.gap_events != gaps_before)
+                self.heartbeat_ns = time.monotonic_ns()
+                last_data = now
+            elif now - last_data > self.silent_timeout_s:
+                return f"silent: no samples for {now - last_data:.1f} s"
+        return None
+
+    def _lost(self, reason: str) -> None:
+        log.warning("%s disconnected (%s); retrying every %.1f s", self.device_label, reason,
+                    self.reconnect_interval_s)
+        self._set_state("disconnected", reason)
+        # Deliberately waiting to retry counts as progress for the watchdog; wake in steps so
+        # the heartbeat keeps moving during a long interval.
+        deadline = time.monotonic() + self.reconnect_interval_s
+        while not self._stop.is_set():
+            self.heartbeat_ns = time.monotonic_ns()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            self._stop.wait(min(remaining, 0.5))

@@ -1,0 +1,458 @@
+"""The acquisition daemon: acquisition thread + sessions + joint source + IPC server.
+
+``Daemon(settings).run()`` is what ``lvdtctl daemon`` (and systemd) runs: it blocks until
+SIGTERM/SIGINT or ``stop()``. Tests and the demo use ``start()`` / ``stop()`` around a
+daemon living in threads of their process, with ``source_factory`` (a callable returning
+a ``drivers.source.SampleSource``) and ``joint_source`` (``.joints_at(monotonic_ns)``)
+plugged in.
+
+systemd: ``READY=1`` as soon as the socket listens (the device may still be missing),
+``STATUS=`` on every device state change, ``WATCHDOG=1`` only while the acquisition thread
+makes progress or is deliberately waiting to retry, ``STOPPING=1`` on shutdown.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from drivers.errors import LvdtError
+from lvdt_daemon import __version__
+from lvdt_daemon.acquisition import Acquisition, SampleRing
+from lvdt_daemon.capture import CaptureRejected, wait_for_reading
+from lvdt_daemon.capture_log import Capture, SensorInfo, Station
+from lvdt_daemon.joints import JointReading, SimulatedJoints, TcpJointSource
+from lvdt_daemon.sd_notify import SystemdNotifier
+from lvdt_daemon.sessions import SessionError, SessionManager
+from lvdt_daemon.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def sample_message(sample) -> dict:
+    """A sample as the IPC protocol sends it."""
+    return {
+        "seq": sample.seq,
+        "time": sample.wall_time,
+        "xyz_mm": list(sample.xyz_mm),
+        "counts": list(sample.counts),
+        "status": sample.status,
+        "in_range": list(sample.in_range),
+        "usable": sample.usable,
+    }
+
+
+def _load_sensor(settings: Settings):
+    from drivers.sensor_model import SensorModel
+
+    if settings.device.sensor is None:
+        return SensorModel.default()
+    return SensorModel.from_file(settings.device.sensor)
+
+
+def default_source_factory(settings: Settings, sensor) -> Callable[[], object]:
+    """Open the device the settings name (serial port/URL, or CAN when can_interface set)."""
+    dev = settings.device
+
+    if dev.transport == "can":
+
+        def open_can():
+            from drivers.source import open_can_source
+
+            return open_can_source(
+                interface=dev.can_interface,
+                channel=dev.can_channel,
+                sensor=sensor,
+                dbc=dev.dbc,
+                message=dev.can_message,
+                bitrate=dev.can_bitrate,
+            )
+
+        return open_can
+
+    if not dev.port:
+        raise LvdtError("no device configured: set device.port or device.can_interface")
+
+    def open_serial():
+        from drivers.source import open_serial_source
+
+        return open_serial_source(
+            dev.port,
+            protocol=dev.protocol,
+            baudrate=dev.baudrate,
+            sensor=sensor,
+            allow_missing_checksum=dev.allow_missing_checksum,
+        )
+
+    return open_serial
+
+
+def device_label(settings: Settings) -> str:
+    dev = settings.device
+    if dev.transport == "can":
+        return f"CAN {dev.can_interface}:{dev.can_channel}"
+    return f"serial {dev.port} ({dev.protocol})"
+
+
+class Daemon:
+    """See the module docstring. Raises ``LvdtError``/``OSError`` from ``start()`` when the
+    socket, log directory or tcp joint port cannot be set up, or the sensor file is bad."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        source_factory: Callable[[], object] | None = None,
+        joint_source=None,
+        notifier: SystemdNotifier | None = None,
+    ) -> None:
+        self.settings = settings
+        self._source_factory = source_factory
+        self.joint_source = joint_source
+        self.notifier = notifier if notifier is not None else SystemdNotifier()
+        self.ring = SampleRing(settings.daemon.ring_size)
+        self.acquisition: Acquisition | None = None
+        self.sessions: SessionManager | None = None
+        self.server = None
+        self.sensor = None
+        self.started_at = time.time()
+        self.captures_ok = 0
+        self.captures_rejected = 0
+        self._capture_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._stopped = False
+        self._watchdog_thread: threading.Thread | None = None
+        self._owns_joint_source = False
+        self.raw_kind = "can" if settings.device.transport == "can" else "serial"
+
+    # ----- lifecycle ----------------------------------------------------------------------
+
+    def start(self) -> None:
+        s = self.settings
+        if self._source_factory is None:
+            self.sensor = _load_sensor(s)
+            self._source_factory = default_source_factory(s, self.sensor)
+        sensor_info = None
+        if self.sensor is not None:
+            sensor_info = SensorInfo(serial=self.sensor.serial,
+                                     file_sha256=self.sensor.file_sha256)
+        self.sessions = SessionManager(s.daemon.log_dir, robot=s.session.robot,
+                                       sensor=sensor_info)
+        s.daemon.log_dir.mkdir(parents=True, exist_ok=True)
+        self.sessions.resume_after_crash()
+        self._start_joint_source()
+
+        from lvdt_daemon.ipc_server import IpcServer
+
+        self.server = IpcServer(self)
+        self.server.start()
+        self.acquisition = Acquisition(
+            self._source_factory,
+            self.ring,
+            reconnect_interval_s=s.daemon.reconnect_interval_s,
+            silent_timeout_s=s.daemon.silent_timeout_s,
+            on_state=self._on_device_state,
+            device_label=device_label(s) if self.sensor is not None else "device",
+        )
+        self.acquisition.start()
+        self.notifier.ready(status=f"listening on {s.daemon.socket}; device connecting")
+        self._watchdog_thread = threading.Thread(
+            target=self._watchdog_loop, name="lvdtd-watchdog", daemon=True
+        )
+        self._watchdog_thread.start()
+        log.info("lvdtd %s listening on %s", __version__, s.daemon.socket)
+
+    def _start_joint_source(self) -> None:
+        js = self.settings.joints
+        if self.joint_source is not None:
+            return
+        if js.joint_source == "tcp":
+            src = TcpJointSource(js.tcp_host, js.tcp_port, n_joints=js.n_joints)
+            src.start()
+            self.joint_source = src
+            self._owns_joint_source = True
+            log.info("joint readings accepted on tcp %s:%d", *src.address)
+        elif js.joint_source == "sim":
+            # A robot that stays where the last capture request put it (lvdtctl demo plugs in
+            # a moving one through Daemon(joint_source=...)).
+            self.joint_source = SimulatedJoints()
+
+    def run(self) -> None:
+        """Start, then block until SIGTERM/SIGINT or ``stop()``; shut down cleanly."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: self._stop.set())
+        self.start()
+        try:
+            while not self._stop.wait(0.5):
+                pass
+        finally:
+            self.stop()
+
+    def stop(self) -> None:
+        """Stop serving, close the device and the session file. Idempotent."""
+        self._stop.set()
+        if self._stopped:
+            return
+        self._stopped = True
+        self.notifier.stopping(status="stopping")
+        if self.server is not None:
+            self.server.stop()
+        if self.acquisition is not None:
+            self.acquisition.stop()
+        if self._owns_joint_source and hasattr(self.joint_source, "stop"):
+            self.joint_source.stop()
+        if self.sessions is not None and self.sessions.current is not None:
+            self._stop_raw_recording()
+            self.sessions.close(reason="daemon stopped")
+        if self._watchdog_thread is not None:
+            self._watchdog_thread.join(timeout=2)
+        self.notifier.close()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def thread_native_ids(self) -> list[int]:
+        """Native ids of the daemon's threads (for CPU accounting in bench/daemon.py)."""
+        ids = []
+        if self.acquisition is not None and self.acquisition.native_id:
+            ids.append(self.acquisition.native_id)
+        if self.server is not None:
+            ids.extend(self.server.native_ids())
+        return ids
+
+    # ----- systemd ------------------------------------------------------------------------
+
+    def _on_device_state(self, state: str, reason: str | None) -> None:
+        text = f"device {state}" + (f" ({reason})" if reason else "")
+        self.notifier.status(text)
+        if self.sessions is None:
+            return
+        with self.sessions.lock:
+            session = self.sessions.current
+            if session is not None:
+                try:
+                    session.writer.event(event=state, reason=reason, device=self._device_name())
+                except (OSError, LvdtError, ValueError):
+                    log.exception("could not record the %s event", state)
+        if self.server is not None:
+            self.server.broadcast_device(state, reason)
+
+    def _device_name(self) -> str:
+        return self.acquisition.device_label if self.acquisition else "device"
+
+    def _watchdog_loop(self) -> None:
+        interval = self.notifier.watchdog_interval_s
+        if interval is None:
+            return
+        while not self._stop.wait(interval / 2):
+            acq = self.acquisition
+            if acq is None:
+                continue
+            age_s = (time.monotonic_ns() - acq.heartbeat_ns) / 1e9
+            # Silence for longer than this means the acquisition thread is stuck: let
+            # systemd's watchdog restart us instead of pretending to be alive.
+            if age_s < interval:
+                self.notifier.watchdog()
+            else:
+                log.error("acquisition made no progress for %.1f s; not petting watchdog",
+                          age_s)
+
+    # ----- requests (called by IPC handler threads) -----------------------------------------
+
+    def status(self) -> dict:
+        acq = self.acquisition
+        session = self.sessions.current if self.sessions else None
+        latest = self.ring.latest()
+        return {
+            "state": acq.state if acq else "starting",
+            "reason": acq.reason if acq else None,
+            "since": acq.state_since if acq else None,
+            "device": self._device_name(),
+            "rate_hz": round(self.ring.rate_hz(), 1),
+            "samples": self.ring.total,
+            "ring": {"capacity": self.ring.capacity, "length": len(self.ring),
+                     "overwritten": self.ring.overwritten},
+            "health": acq.health() if acq else {},
+            "connects": acq.connects if acq else 0,
+            "disconnects": acq.disconnects if acq else 0,
+            "captures": {"ok": self.captures_ok, "rejected": self.captures_rejected},
+            "session": session.describe() if session else None,
+            "joint_source": self.settings.joints.joint_source,
+            "n_joints": self.settings.joints.n_joints,
+            "clients": self.server.client_count() if self.server else 0,
+            "range_mm": self._range_mm(),
+            "latest": sample_message(latest) if latest else None,
+            "uptime_s": round(time.time() - self.started_at, 1),
+            "version": __version__,
+        }
+
+    def _range_mm(self) -> dict | None:
+        if self.sensor is None:
+            return {"min": [-2.5, -2.5, -2.5], "max": [2.5, 2.5, 2.5]}
+        return {"min": list(self.sensor.range_min_mm), "max": list(self.sensor.range_max_mm)}
+
+    def latest_joints(self) -> JointReading | None:
+        src = self.joint_source
+        if src is None:
+            return None
+        if hasattr(src, "latest"):
+            return src.latest()
+        return src.joints_at(time.monotonic_ns())
+
+    def capture(self, *, joints_deg=None, station=None, tag=None, force=False,
+                timeout_s=None) -> tuple[dict, str]:
+        """Take one capture; returns (the log record, the session name).
+
+        Raises ``CaptureRejected`` / ``SessionError`` with the reason; nothing is written then.
+        """
+        try:
+            with self._capture_lock:
+                result = self._capture(joints_deg, station, tag, force, timeout_s)
+        except LvdtError:
+            self.captures_rejected += 1
+            raise
+        self.captures_ok += 1
+        return result
+
+    def _check_joints(self, joints_deg) -> list[float]:
+        n = self.settings.joints.n_joints
+        if len(joints_deg) != n:
+            raise CaptureRejected(f"joints_deg has {len(joints_deg)} values; the robot has {n}")
+        return [float(q) for q in joints_deg]
+
+    def _joints_for(self, joints_deg, at_ns: int) -> list[float]:
+        if joints_deg is not None:
+            if isinstance(self.joint_source, SimulatedJoints):
+                self.joint_source.move_to(joints_deg)
+            return self._check_joints(joints_deg)
+        source = self.settings.joints.joint_source
+        if self.joint_source is None:
+            raise CaptureRejected(
+                f"joints_deg is required: the joint source is {source!r} (pass --joints)"
+            )
+        reading = self.joint_source.joints_at(at_ns)
+        if reading is None:
+            raise CaptureRejected(f"no joint reading from the {source} joint source yet")
+        age_s = abs(reading.monotonic_ns - at_ns) / 1e9
+        if age_s > self.settings.joints.joint_max_age_s:
+            raise CaptureRejected(
+                f"no fresh joint reading: the nearest is {age_s:.2f} s from the capture "
+                f"(limit {self.settings.joints.joint_max_age_s} s)"
+            )
+        return self._check_joints(reading.joints_deg)
+
+    def _capture(self, joints_deg, station, tag, force, timeout_s) -> tuple[dict, str]:
+        if joints_deg is not None:
+            self._check_joints(joints_deg)  # fail before waiting for the sensor
+        sessions = self.sessions
+        with sessions.lock:
+            session = sessions.current
+            mode = session.mode if session else "small_displacement"
+        if mode == "single_point":
+            joints = self._joints_for(joints_deg, time.monotonic_ns())
+            xyz, extra = [0.0, 0.0, 0.0], {"n": 0}
+        else:
+            reading = wait_for_reading(self.acquisition, self.settings.capture, force=force,
+                                       timeout_s=timeout_s)
+            joints = self._joints_for(joints_deg, reading.mid_monotonic_ns)
+            xyz = reading.xyz_mm
+            extra = {"std_mm": reading.std_mm, "n": reading.n,
+                     "counts_mean": reading.counts_mean, "seq": reading.seq,
+                     "flags": reading.flags}
+        with sessions.lock:
+            session = sessions.current
+            if session is None:
+                session = sessions.open(auto=True)
+            station_id = self._station_for(session, station)
+            record = Capture(
+                id=max(1, session.writer.next_capture_id),
+                station=station_id,
+                joints_deg=joints,
+                xyz_mm=xyz,
+                tag=tag,
+                **extra,
+            )
+            session.writer.append_capture(record)  # fsync'ed before we reply
+            session.captures += 1
+            return record.model_dump(exclude_none=True), session.name
+
+    def _station_for(self, session, station: str | None) -> str:
+        declared = session.writer.stations
+        if station is None:
+            if len(declared) == 1:
+                return next(iter(declared))
+            if not declared:
+                station = self.settings.session.default_station
+            else:
+                raise SessionError(
+                    f"name the station: session {session.name!r} has "
+                    f"{', '.join(sorted(declared))}"
+                )
+        if station not in declared:
+            if not (session.auto or not declared):
+                raise SessionError(
+                    f"unknown station {station!r} in session {session.name!r} "
+                    f"(has {', '.join(sorted(declared))}); add it with "
+                    "'lvdtctl session station'"
+                )
+            # A one-off capture must not fail for lack of ceremony: declare the station with
+            # an unknown pose that calibration identifies.
+            session.writer.add_station(station, Station())
+        return station
+
+    # ----- sessions -----------------------------------------------------------------------
+
+    def session_open(self, *, name, mode, robot, stations, raw) -> dict:
+        with self.sessions.lock:
+            st = {k: Station(**v.model_dump()) for k, v in stations.items()}
+            session = self.sessions.open(name, mode=mode, stations=st, robot=robot)
+            if raw:
+                self._start_raw_recording(session)
+            return session.describe()
+
+    def _start_raw_recording(self, session) -> None:
+        from drivers.raw_record import open_raw_recorder
+
+        suffix = ".log" if self.raw_kind == "can" else ".raw"
+        path = Path(session.path).with_suffix(suffix)
+        session.raw_path = path
+        self.acquisition.raw_recorder = open_raw_recorder(path, kind=self.raw_kind)
+        session.writer.event(event="raw_recording", path=str(path), kind=self.raw_kind)
+
+    def _stop_raw_recording(self) -> None:
+        recorder = self.acquisition.raw_recorder if self.acquisition else None
+        if recorder is not None:
+            self.acquisition.raw_recorder = None
+            recorder.close()
+
+    def session_close(self) -> dict:
+        with self.sessions.lock:
+            if self.sessions.current is not None:
+                self._stop_raw_recording()
+            return self.sessions.close()
+
+    def session_station(self, *, station, xyz_mm, rpy_deg, known) -> dict:
+        with self.sessions.lock:
+            session = self.sessions.current
+            if session is None:
+                raise SessionError("no session is open: open one first")
+            try:
+                session.writer.add_station(
+                    station, Station(xyz_mm=xyz_mm, rpy_deg=rpy_deg, known=known)
+                )
+            except ValueError as exc:
+                raise SessionError(str(exc)) from None
+            return session.describe()
+
+    def note(self, text: str) -> dict:
+        with self.sessions.lock:
+            session = self.sessions.current
+            if session is None:
+                session = self.sessions.open(auto=True)
+            return {"session": session.name, **session.writer.note(text).model_dump()}

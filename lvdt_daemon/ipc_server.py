@@ -1,0 +1,386 @@
+"""The Unix-socket IPC server: one thread per client, newline-delimited JSON.
+
+Protocol: docs/ipc-protocol.md. Robustness rules:
+- a request line longer than ``max_request_bytes`` is answered with an error and skipped
+  up to its newline; any malformed request gets an error reply; the client stays connected;
+- a client handler never touches the acquisition thread except through the ring's short
+  lock, so a slow client cannot slow acquisition;
+- a watching client is decimated (it gets the latest sample at its rate, skipping what it
+  could not take) and dropped when its socket stays full for ``client_send_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import select
+import socket
+import threading
+import time
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from drivers.errors import LvdtError
+from lvdt_daemon import __version__, protocol
+from lvdt_daemon.capture_log import CaptureLogError
+
+log = logging.getLogger(__name__)
+
+
+class _ClientGone(Exception):
+    pass
+
+
+class IpcServer:
+    def __init__(self, daemon) -> None:
+        self.daemon = daemon
+        self.settings = daemon.settings.daemon
+        self.path = Path(self.settings.socket)
+        self._sock: socket.socket | None = None
+        self._stop = threading.Event()
+        self._clients: set[ClientHandler] = set()
+        self._lock = threading.Lock()
+        self._accept_thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Bind and listen (mode ``socket_mode``). Raises OSError if the path is taken by a
+        live daemon or cannot be created."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists() or self.path.is_symlink():
+            if _socket_alive(self.path):
+                raise OSError(f"{self.path}: another daemon is already listening here")
+            self.path.unlink()  # stale socket from a crashed daemon
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        # Create it with the final mode: no window where it is wider than configured.
+        old_umask = os.umask(0o777 & ~self.settings.socket_mode)
+        try:
+            sock.bind(str(self.path))
+        finally:
+            os.umask(old_umask)
+        os.chmod(self.path, self.settings.socket_mode)
+        sock.listen(16)
+        sock.settimeout(0.2)
+        self._sock = sock
+        self._accept_thread = threading.Thread(target=self._accept_loop, name="lvdtd-ipc",
+                                               daemon=True)
+        self._accept_thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._accept_thread is not None:
+            self._accept_thread.join(timeout=2)
+        with self._lock:
+            clients = list(self._clients)
+        for c in clients:
+            c.close()
+        for c in clients:
+            c.thread.join(timeout=2)
+        if self._sock is not None:
+            self._sock.close()
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+
+    def client_count(self) -> int:
+        with self._lock:
+            return len(self._clients)
+
+    def native_ids(self) -> list[int]:
+        with self._lock:
+            return [c.native_id for c in self._clients if c.native_id]
+
+    def broadcast_device(self, state: str, reason: str | None) -> None:
+        """Tell watching clients at once that the device state changed."""
+        with self._lock:
+            clients = list(self._clients)
+        for c in clients:
+            c.device_changed(state, reason)
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._sock.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                time.sleep(0.1)
+                continue
+            with self._lock:
+                if len(self._clients) >= self.settings.max_clients:
+                    _refuse(conn, f"too many clients (limit {self.settings.max_clients})")
+                    continue
+                handler = ClientHandler(self, conn)
+                self._clients.add(handler)
+            handler.thread.start()
+
+    def _forget(self, handler: ClientHandler) -> None:
+        with self._lock:
+            self._clients.discard(handler)
+
+
+def _socket_alive(path: Path) -> bool:
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    probe.settimeout(0.5)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        return False
+    finally:
+        probe.close()
+    return True
+
+
+def _refuse(conn: socket.socket, message: str) -> None:
+    try:
+        conn.settimeout(0.5)
+        conn.sendall(protocol.encode({"class": "error", "error": message}))
+    except OSError:
+        pass
+    conn.close()
+
+
+def hello() -> dict:
+    return {
+        "class": "hello",
+        "protocol": protocol.PROTOCOL,
+        "version": f"{protocol.PROTO_MAJOR}.{protocol.PROTO_MINOR}",
+        "proto_major": protocol.PROTO_MAJOR,
+        "proto_minor": protocol.PROTO_MINOR,
+        "daemon": f"lvdt-daemon {__version__}",
+    }
+
+
+class ClientHandler:
+    """Serves one connection: reads request lines, replies, streams while watching."""
+
+    def __init__(self, server: IpcServer, conn: socket.socket) -> None:
+        self.server = server
+        self.daemon = server.daemon
+        self.conn = conn
+        self.max_line = server.settings.max_request_bytes
+        self.send_timeout = server.settings.client_send_timeout_s
+        self.thread = threading.Thread(target=self._run, name="lvdtd-client", daemon=True)
+        self.native_id: int | None = None
+        self._buf = bytearray()
+        self._discarding = False  # inside an oversize line, skipping to its newline
+        self._watch: protocol.Watch | None = None
+        self._device_events: list[dict] = []
+        self._events_lock = threading.Lock()
+        self._closed = False
+
+    # ----- plumbing -----------------------------------------------------------------------
+
+    def close(self) -> None:
+        self._closed = True
+        try:
+            self.conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+
+    def device_changed(self, state: str, reason: str | None) -> None:
+        if self._watch is not None:
+            with self._events_lock:
+                self._device_events.append({"class": "device", "state": state,
+                                            "reason": reason, "time": time.time()})
+
+    def send(self, message: dict) -> None:
+        data = protocol.encode(message)
+        self.conn.settimeout(self.send_timeout)
+        try:
+            self.conn.sendall(data)
+        except TimeoutError:
+            log.warning("dropping a client that did not read for %.1f s", self.send_timeout)
+            raise _ClientGone() from None
+        except OSError:
+            raise _ClientGone() from None
+
+    def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        try:
+            self.send(hello())
+            while not self._closed and not self.server._stop.is_set():
+                self._serve_once()
+        except _ClientGone:
+            pass
+        except Exception:
+            log.exception("client handler failed")
+        finally:
+            self.server._forget(self)
+            try:
+                self.conn.close()
+            except OSError:
+                pass
+
+    def _serve_once(self) -> None:
+        """Wait for input (or the next watch tick), handle complete lines, stream."""
+        timeout = 0.5
+        if self._watch is not None:
+            timeout = max(0.0, self._next_tick - time.monotonic())
+        readable, _, _ = select.select([self.conn], [], [], timeout)
+        if readable:
+            try:
+                chunk = self.conn.recv(65536)
+            except OSError:
+                raise _ClientGone() from None
+            if not chunk:
+                raise _ClientGone()
+            self._take(chunk)
+        if self._watch is not None:
+            self._stream()
+
+    def _take(self, chunk: bytes) -> None:
+        start = 0
+        while True:
+            nl = chunk.find(b"\n", start)
+            piece = chunk[start:] if nl < 0 else chunk[start:nl]
+            if self._discarding:
+                if nl >= 0:
+                    self._discarding = False
+            else:
+                self._buf += piece
+                if len(self._buf) > self.max_line:
+                    self._buf.clear()
+                    self._discarding = nl < 0
+                    self.send(self._error(
+                        f"request line longer than {self.max_line} bytes; ignored"))
+                elif nl >= 0:
+                    line = bytes(self._buf).strip()
+                    self._buf.clear()
+                    if line:
+                        self._handle(line)
+            if nl < 0:
+                return
+            start = nl + 1
+
+    @staticmethod
+    def _error(message: str, request_id=None) -> dict:
+        msg = {"class": "error", "error": message}
+        if request_id is not None:
+            msg["id"] = request_id
+        return msg
+
+    # ----- requests -----------------------------------------------------------------------
+
+    def _handle(self, line: bytes) -> None:
+        try:
+            req = protocol.parse_request(line)
+        except protocol.RequestError as exc:
+            self.send(self._error(str(exc), exc.request_id))
+            return
+        try:
+            reply = self._dispatch(req)
+        except (LvdtError, CaptureLogError, ValueError) as exc:
+            reply = self._error(str(exc))
+        except ValidationError as exc:
+            reply = self._error(f"invalid {req.cmd}: {exc.errors()[0]['msg']}")
+        except OSError as exc:
+            log.exception("I/O error serving %s", req.cmd)
+            reply = self._error(f"daemon I/O error: {exc}")
+        if req.id is not None:
+            reply["id"] = req.id
+        self.send(reply)
+
+    def _dispatch(self, req) -> dict:
+        d = self.daemon
+        match req:
+            case protocol.Status():
+                return {"class": "status", **d.status()}
+            case protocol.Poll():
+                return self._poll()
+            case protocol.Watch():
+                return self._start_watch(req)
+            case protocol.Capture():
+                record, session = d.capture(
+                    joints_deg=req.joints_deg, station=req.station, tag=req.tag,
+                    force=req.force, timeout_s=req.timeout_s,
+                )
+                return {"class": "capture", "session": session, "record": record}
+            case protocol.SessionOpen():
+                info = d.session_open(name=req.name, mode=req.mode, robot=req.robot,
+                                      stations=req.stations, raw=req.raw)
+                return {"class": "session", "session": info}
+            case protocol.SessionClose():
+                return {"class": "session_closed", "session": d.session_close()}
+            case protocol.SessionList():
+                return {"class": "sessions", "sessions": d.sessions.list()}
+            case protocol.SessionStation():
+                info = d.session_station(station=req.station, xyz_mm=req.xyz_mm,
+                                         rpy_deg=req.rpy_deg, known=req.known)
+                return {"class": "session", "session": info}
+            case protocol.Note():
+                return {"class": "note", **d.note(req.text)}
+        raise ValueError(f"unhandled cmd {req.cmd}")  # pragma: no cover - schema is closed
+
+    def _poll(self) -> dict:
+        from lvdt_daemon.daemon import sample_message
+
+        d = self.daemon
+        latest = d.ring.latest()
+        joints = d.latest_joints()
+        return {
+            "class": "poll",
+            "state": d.acquisition.state,
+            "sample": sample_message(latest) if latest else None,
+            "joints": None if joints is None else {
+                "joints_deg": list(joints.joints_deg),
+                "age_s": round((time.monotonic_ns() - joints.monotonic_ns) / 1e9, 3),
+            },
+        }
+
+    # ----- watching -----------------------------------------------------------------------
+
+    def _start_watch(self, req: protocol.Watch) -> dict:
+        if not req.enable:
+            self._watch = None
+            return {"class": "watch", "enable": False}
+        self._watch = req
+        self._period = 1.0 / req.rate_hz
+        self._next_tick = time.monotonic()
+        self._last_total = self.daemon.ring.total
+        self._skipped_ticks = 0
+        self._last_send = time.monotonic()
+        with self._events_lock:
+            self._device_events.clear()
+        state = self.daemon.acquisition.state
+        return {"class": "watch", "enable": True, "rate_hz": req.rate_hz,
+                "stream": req.stream, "state": state}
+
+    def _stream(self) -> None:
+        with self._events_lock:
+            events, self._device_events = self._device_events, []
+        for ev in events:
+            self.send(ev)
+        now = time.monotonic()
+        if now < self._next_tick:
+            return
+        # Decimate: if we fell behind (slow client or busy host), skip the missed ticks.
+        missed = int((now - self._next_tick) / self._period)
+        self._skipped_ticks += missed
+        self._next_tick += (missed + 1) * self._period
+        d = self.daemon
+        if self._watch.stream == "status":
+            self.send({"class": "status", **d.status()})
+            return
+        total = d.ring.total
+        if total == self._last_total:
+            # Nothing new (device silent or disconnected): say so once a second, so a
+            # watcher can tell a quiet daemon from a dead one.
+            if now - self._last_send >= 1.0:
+                acq = d.acquisition
+                self.send({"class": "device", "state": acq.state, "reason": acq.reason,
+                           "time": time.time()})
+                self._last_send = now
+            return
+        latest = d.ring.latest()
+        if latest is None:
+            return
+        from lvdt_daemon.daemon import sample_message
+
+        msg = {"class": "sample", **sample_message(latest), "new": total - self._last_total}
+        self._last_total = total
+        self._last_send = now
+        self.send(msg)

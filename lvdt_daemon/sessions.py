@@ -1,0 +1,198 @@
+"""Capture sessions: one capture-log file per session in the log directory.
+
+At most one session is open at a time. Its name is remembered in ``log_dir/open-session``
+so a daemon restarted after a crash resumes appending to it (a clean shutdown closes it).
+A capture with no open session opens one automatically, named by date and time.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import threading
+from datetime import UTC, datetime
+from pathlib import Path
+
+from drivers.errors import LvdtError
+from lvdt_daemon import __version__
+from lvdt_daemon.capture_log import (
+    CaptureLogError,
+    CaptureLogWriter,
+    Header,
+    SensorInfo,
+    Station,
+    read_capture_log,
+)
+
+log = logging.getLogger(__name__)
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+CLOSED_EVENT = "session_closed"
+STATE_FILE = "open-session"
+
+
+class SessionError(LvdtError, ValueError):
+    """A session command that cannot be carried out (the message says why)."""
+
+
+class Session:
+    """The open session: its writer plus what the daemon needs to know about it."""
+
+    def __init__(self, name: str, writer: CaptureLogWriter, *, auto: bool) -> None:
+        self.name = name
+        self.writer = writer
+        self.auto = auto
+        self.captures = 0
+        self.raw_path: Path | None = None
+
+    @property
+    def mode(self) -> str:
+        return self.writer.header.mode
+
+    @property
+    def path(self) -> Path:
+        return self.writer.path
+
+    def describe(self) -> dict:
+        return {
+            "name": self.name,
+            "mode": self.mode,
+            "path": str(self.path),
+            "captures": self.captures,
+            "stations": sorted(self.writer.stations),
+            "auto": self.auto,
+            "raw": str(self.raw_path) if self.raw_path else None,
+        }
+
+
+class SessionManager:
+    """Opens, resumes, closes and lists sessions in ``log_dir``. Thread-safe."""
+
+    def __init__(
+        self,
+        log_dir: Path,
+        *,
+        robot: str | None,
+        sensor: SensorInfo | None = None,
+    ) -> None:
+        self.log_dir = Path(log_dir)
+        self.robot = robot
+        self.sensor = sensor
+        self.lock = threading.RLock()
+        self.current: Session | None = None
+
+    def _path(self, name: str) -> Path:
+        return self.log_dir / f"{name}.jsonl"
+
+    def _remember(self, name: str | None) -> None:
+        state = self.log_dir / STATE_FILE
+        if name is None:
+            state.unlink(missing_ok=True)
+            return
+        tmp = state.with_suffix(".tmp")
+        tmp.write_text(name + "\n")
+        os.replace(tmp, state)
+
+    def resume_after_crash(self) -> Session | None:
+        """Reopen the session a crashed daemon left open, if any."""
+        state = self.log_dir / STATE_FILE
+        if not state.exists():
+            return None
+        name = state.read_text().strip()
+        path = self._path(name)
+        try:
+            writer = CaptureLogWriter.resume(path)
+            log_read = read_capture_log(path)
+        except (OSError, CaptureLogError) as exc:
+            log.warning("not resuming session %r: %s", name, exc)
+            self._remember(None)
+            return None
+        with self.lock:
+            self.current = Session(name, writer, auto=name.startswith("auto-"))
+            self.current.captures = len(log_read.captures)
+            writer.event(event="session_resumed", reason="daemon restarted")
+        log.info("resumed session %s (%d captures)", name, self.current.captures)
+        return self.current
+
+    def open(
+        self,
+        name: str | None = None,
+        *,
+        mode: str = "small_displacement",
+        stations: dict[str, Station] | None = None,
+        robot: str | None = None,
+        auto: bool = False,
+    ) -> Session:
+        """Open a new session (one at a time). Raises ``SessionError`` if it cannot."""
+        with self.lock:
+            if self.current is not None:
+                raise SessionError(
+                    f"session {self.current.name!r} is open; close it first"
+                )
+            if name is None:
+                name = "auto-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+                auto = True
+            if not NAME_RE.match(name):
+                raise SessionError(
+                    f"session name {name!r}: use letters, digits, '.', '_' and '-' "
+                    "(at most 100, starting with a letter or digit)"
+                )
+            path = self._path(name)
+            if path.exists():
+                raise SessionError(f"session {name!r} already exists ({path})")
+            try:
+                header = Header(
+                    mode=mode,
+                    robot=robot or self.robot,
+                    sensor=self.sensor if mode == "small_displacement" else None,
+                    stations=dict(stations or {}),
+                    software=f"lvdt-daemon {__version__}",
+                    session=name,
+                )
+            except ValueError as exc:
+                raise SessionError(f"session {name!r}: {exc}") from None
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            writer = CaptureLogWriter(path, header)
+            self.current = Session(name, writer, auto=auto)
+            self._remember(name)
+            log.info("opened session %s (%s)", name, mode)
+            return self.current
+
+    def close(self, *, reason: str = "closed by client") -> dict:
+        with self.lock:
+            session = self.current
+            if session is None:
+                raise SessionError("no session is open")
+            info = session.describe()
+            try:
+                session.writer.event(event=CLOSED_EVENT, reason=reason, captures=session.captures)
+            finally:
+                session.writer.close()
+                self.current = None
+                self._remember(None)
+            return info
+
+    def list(self) -> list[dict]:
+        """Every session log in the directory, newest first, with its capture count."""
+        out = []
+        current = self.current.name if self.current else None
+        for path in sorted(self.log_dir.glob("*.jsonl"), key=lambda p: p.stat().st_mtime,
+                           reverse=True):
+            entry = {"name": path.stem, "path": str(path), "open": path.stem == current}
+            try:
+                cl = read_capture_log(path)
+            except (OSError, CaptureLogError) as exc:
+                entry["error"] = str(exc)
+            else:
+                entry.update(
+                    mode=cl.header.mode,
+                    created=cl.header.created,
+                    captures=len(cl.captures),
+                    flagged=sum(1 for c in cl.captures if c.flags),
+                    stations=sorted(cl.stations),
+                    closed=any(e.event == CLOSED_EVENT for e in cl.events),
+                )
+            out.append(entry)
+        return out
+

@@ -1,0 +1,223 @@
+"""The daemon's settings: one pydantic model fed from TOML, ``LVDT_*`` variables and options.
+
+Priority, lowest to highest: defaults < TOML file (default ``/etc/lvdt/lvdtd.toml``) <
+environment (``LVDT_<FIELD>``, e.g. ``LVDT_PORT``, ``LVDT_SOCKET``) < command-line options.
+The TOML file has sections (``[device]``, ``[daemon]``, ``[capture]``, ``[joints]``,
+``[session]``); every field name is unique across sections so that the environment
+variable is simply the field name upper-cased. The commented example is
+``lvdt_daemon/data/lvdtd.example.toml``.
+
+Errors (``SettingsError``) name the field and where its value came from (the file, the
+variable, or the option).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from drivers.errors import LvdtError
+
+DEFAULT_CONFIG = Path("/etc/lvdt/lvdtd.toml")
+ENV_PREFIX = "LVDT_"
+
+
+class SettingsError(LvdtError, ValueError):
+    """Invalid daemon settings; the message names the field and its source."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class DeviceSettings(_Section):
+    """Where the ADC is and how it speaks. CAN is used when ``can_interface`` is set."""
+
+    port: str | None = "/dev/lvdt-adc"
+    protocol: Literal["binary", "ascii"] = "binary"
+    baudrate: int = Field(default=921600, gt=0)
+    allow_missing_checksum: bool = False
+    can_interface: str | None = None
+    can_channel: str = "can0"
+    can_bitrate: int | None = Field(default=None, gt=0)
+    dbc: Path | None = None
+    can_message: str | None = None
+    sensor: Path | None = None
+
+    @property
+    def transport(self) -> Literal["serial", "can"]:
+        return "can" if self.can_interface else "serial"
+
+
+class DaemonSettings(_Section):
+    socket: Path = Path("/run/lvdt/lvdtd.sock")
+    socket_mode: int = Field(default=0o660, ge=0, le=0o777)
+    log_dir: Path = Path("/var/lib/lvdt")
+    ring_size: int = Field(default=32768, ge=64, le=10_000_000)
+    reconnect_interval_s: float = Field(default=2.0, gt=0, le=600)
+    silent_timeout_s: float = Field(default=2.0, gt=0, le=600)
+    max_request_bytes: int = Field(default=65536, ge=256)
+    max_clients: int = Field(default=32, ge=1)
+    # A watching client whose socket stays full this long is dropped.
+    client_send_timeout_s: float = Field(default=2.0, gt=0)
+
+    @field_validator("socket_mode", mode="before")
+    @classmethod
+    def _octal(cls, v: Any) -> Any:
+        # "0660" from an environment variable means octal, as in chmod.
+        if isinstance(v, str):
+            try:
+                return int(v, 8)
+            except ValueError:
+                raise ValueError(f"not an octal file mode: {v!r}") from None
+        return v
+
+
+class CaptureSettings(_Section):
+    """Settle/average rules. Defaults suit a 0.05 mm-class sensor (noise ~1 um)."""
+
+    settle_window_s: float = Field(default=0.2, gt=0, le=60)
+    settle_tolerance_mm: float = Field(default=0.01, gt=0)
+    settle_timeout_s: float = Field(default=5.0, gt=0, le=600)
+    min_samples: int = Field(default=10, ge=1)
+    max_sample_age_s: float = Field(default=0.5, gt=0)
+
+
+class JointSettings(_Section):
+    joint_source: Literal["request", "tcp", "sim"] = "request"
+    n_joints: int = Field(default=6, ge=1, le=32)
+    tcp_host: str = "127.0.0.1"
+    tcp_port: int = Field(default=7361, ge=0, le=65535)
+    # A tcp joint reading farther than this from the capture time is not fresh.
+    joint_max_age_s: float = Field(default=0.5, gt=0)
+
+
+class SessionSettings(_Section):
+    robot: str | None = "HA06"
+    default_station: str = "S1"
+
+
+SECTIONS: dict[str, type[_Section]] = {
+    "device": DeviceSettings,
+    "daemon": DaemonSettings,
+    "capture": CaptureSettings,
+    "joints": JointSettings,
+    "session": SessionSettings,
+}
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    device: DeviceSettings = Field(default_factory=DeviceSettings)
+    daemon: DaemonSettings = Field(default_factory=DaemonSettings)
+    capture: CaptureSettings = Field(default_factory=CaptureSettings)
+    joints: JointSettings = Field(default_factory=JointSettings)
+    session: SessionSettings = Field(default_factory=SessionSettings)
+
+    @field_validator("capture")
+    @classmethod
+    def _finite(cls, v: CaptureSettings) -> CaptureSettings:
+        for name, value in v.model_dump().items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{name} must be finite")
+        return v
+
+
+def field_section() -> dict[str, str]:
+    """Map each field name to its section (field names are unique across sections)."""
+    out: dict[str, str] = {}
+    for section, model in SECTIONS.items():
+        for name in model.model_fields:
+            assert name not in out, f"duplicate settings field {name}"
+            out[name] = section
+    return out
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_settings(
+    config_file: str | os.PathLike | None = None,
+    env: Mapping[str, str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> Settings:
+    """Build the settings: defaults < ``config_file`` < ``env`` (``LVDT_*``) < ``overrides``.
+
+    ``config_file`` None means the default file if it exists; a named file must exist.
+    ``env`` defaults to ``os.environ``; ``overrides`` maps field names (``"port"``) or
+    dotted names (``"device.port"``) to values; None values are ignored (option not given).
+    Raises ``SettingsError`` naming the field and its source.
+    """
+    env = os.environ if env is None else env
+    sections = field_section()
+    data: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    origin: dict[tuple[str, str], str] = {}
+
+    if config_file is None:
+        path = DEFAULT_CONFIG if DEFAULT_CONFIG.exists() else None
+    else:
+        path = Path(config_file)
+        if not path.is_file():
+            raise SettingsError(f"{path}: config file not found")
+    if path is not None:
+        raw = _read_toml(path)
+        for section, values in raw.items():
+            if section not in SECTIONS:
+                raise SettingsError(
+                    f"{path}: unknown section [{section}] (known: {', '.join(SECTIONS)})"
+                )
+            if not isinstance(values, dict):
+                raise SettingsError(f"{path}: {section}: expected a [{section}] table")
+            for key, value in values.items():
+                data[section][key] = value
+                origin[(section, key)] = str(path)
+
+    for var, value in env.items():
+        if not var.startswith(ENV_PREFIX):
+            continue
+        name = var[len(ENV_PREFIX) :].lower()
+        if name not in sections:
+            continue  # other LVDT_* variables belong to other tools
+        section = sections[name]
+        data[section][name] = None if value == "" else value
+        origin[(section, name)] = f"environment variable {var}"
+
+    for key, value in (overrides or {}).items():
+        if value is None:
+            continue
+        section, _, name = key.rpartition(".")
+        if not section:
+            if key not in sections:
+                raise SettingsError(f"unknown setting {key!r}")
+            section = sections[key]
+        if section not in SECTIONS or name not in SECTIONS[section].model_fields:
+            raise SettingsError(f"unknown setting {key!r}")
+        data[section][name] = value
+        origin[(section, name)] = f"option --{name.replace('_', '-')}"
+
+    try:
+        return Settings.model_validate(data)
+    except ValidationError as exc:
+        problems = []
+        for err in exc.errors():
+            loc = [str(p) for p in err["loc"]]
+            where = origin.get(tuple(loc[:2]), "default") if len(loc) >= 2 else "settings"
+            problems.append(f"{'.'.join(loc)}: {err['msg']} (from {where})")
+        raise SettingsError("invalid settings: " + "; ".join(problems)) from None
+
+
+def describe(settings: Settings) -> dict[str, Any]:
+    """The settings as a JSON-able dict (paths as strings), for ``config check`` and status."""
+    return settings.model_dump(mode="json")
