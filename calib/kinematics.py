@@ -79,6 +79,15 @@ def vector_to_model(model: RobotModel, p: np.ndarray) -> RobotModel:
     return replace(model, links=tuple(links), tool=tool)
 
 
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of ``(m, 3)`` arrays (``np.cross`` is slow on small stacks)."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
+
+
 def _check_q(model: RobotModel, q_rad) -> np.ndarray:
     q = np.asarray(q_rad, dtype=float)
     if q.ndim == 1:
@@ -170,7 +179,7 @@ def _jacobians(model: RobotModel, q: np.ndarray, pv: np.ndarray, *, params: bool
         jac = np.empty((m, 3, n))
         for i, (_, _, frame) in enumerate(links):
             z, o = frame[:, :3, 2], frame[:, :3, 3]
-            jac[:, :, i] = np.cross(z, point - (o - pv[_NF * i + _I_D] * z))
+            jac[:, :, i] = _cross(z, point - (o - pv[_NF * i + _I_D] * z))
         return point, jac
     jac = np.empty((m, 3, pv.size))
     for i, (before, after_a, frame) in enumerate(links):
@@ -179,11 +188,11 @@ def _jacobians(model: RobotModel, q: np.ndarray, pv: np.ndarray, *, params: bool
         y, o_a = after_a[:, :3, 1], after_a[:, :3, 3]
         z = frame[:, :3, 2]
         o_z = frame[:, :3, 3] - pv[col + _I_D] * z  # origin where Rz(q+theta) acts
-        jac[:, :, col + _I_ALPHA] = np.cross(x, point - o_prev)
+        jac[:, :, col + _I_ALPHA] = _cross(x, point - o_prev)
         jac[:, :, col + _I_A] = x
-        jac[:, :, col + _I_BETA] = np.cross(y, point - o_a)
+        jac[:, :, col + _I_BETA] = _cross(y, point - o_a)
         jac[:, :, col + _I_B] = y
-        jac[:, :, col + _I_THETA] = np.cross(z, point - o_z)
+        jac[:, :, col + _I_THETA] = _cross(z, point - o_z)
         jac[:, :, col + _I_D] = z
     jac[:, :, -3:] = last[:, :3, :3]
     return point, jac

@@ -1,0 +1,126 @@
+"""Which unknowns the data can determine: SVD of the column-scaled identification Jacobian.
+
+Columns are scaled to unit norm so millimetres and radians are comparable (a scaled unknown
+is "millimetres of residual change"). Singular values below ``rtol * s_max`` are directions
+the data cannot see; each is named in the model's own terms and, by default, removed by
+holding one unknown of it at its starting value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from calib.problem import Unknown
+
+DEFAULT_RTOL = 1e-8
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """The identifiability of a problem at its starting point.
+
+    ``singular_values`` ``(K,)`` of the scaled Jacobian (descending); ``condition_number`` is
+    ``s_max / s_min`` over the ``rank`` identifiable directions; ``messages`` describe each
+    unidentifiable direction; ``removed`` are the unknowns held fixed to remove them.
+    """
+
+    names: tuple[str, ...]
+    singular_values: np.ndarray
+    rank: int
+    condition_number: float
+    rtol: float
+    messages: tuple[str, ...] = ()
+    removed: tuple[str, ...] = ()
+    directions: tuple[dict[str, float], ...] = field(default=())
+
+    @property
+    def deficient(self) -> bool:
+        return self.rank < len(self.names)
+
+    def as_dict(self) -> dict:
+        return {
+            "unknowns": len(self.names),
+            "rank": self.rank,
+            "condition_number": self.condition_number,
+            "rtol": self.rtol,
+            "singular_values": [float(s) for s in self.singular_values],
+            "unidentifiable": list(self.messages),
+            "removed": list(self.removed),
+            "directions": [dict(d) for d in self.directions],
+        }
+
+
+def scale_columns(jac: np.ndarray) -> np.ndarray:
+    """``(K,)`` column norms of ``jac`` ``(N, K)``; zero columns get 1 (they stay zero)."""
+    norms = np.linalg.norm(jac, axis=0)
+    return np.where(norms > 0, norms, 1.0)
+
+
+def _unit(u: Unknown) -> str:
+    return "rad" if u.is_angle else "mm"
+
+
+def _message(items: Sequence[Unknown], coeffs: dict[int, float]) -> str:
+    """Words for one null direction: ``coeffs`` maps an unknown index to its change."""
+    idx = sorted(coeffs)
+    if len(idx) == 1:
+        return f"{items[idx[0]].description} has no effect on these measurements"
+    if len(idx) == 2:
+        a, b = (items[i] for i in idx)
+        ratio = coeffs[idx[1]] / coeffs[idx[0]]
+        if a.is_angle == b.is_angle and abs(abs(ratio) - 1.0) < 1e-6:
+            what = "sum" if ratio < 0 else "difference"
+            both_d = a.name.rstrip("0123456789") == "d" == b.name.rstrip("0123456789")
+            how = "act along parallel axes" if both_d else "have the same effect on these data"
+            return f"{a.description} and {b.description} {how}: only their {what} is identifiable"
+    biggest = max(abs(c) for c in coeffs.values())
+    change = ", ".join(
+        f"{items[i].description} {coeffs[i] / biggest:+.3g} {_unit(items[i])}" for i in idx
+    )
+    names = ", ".join(items[i].description for i in idx)
+    return (
+        f"{names} cannot be separated: changing them together by ({change}) "
+        "leaves every residual unchanged; only a combination is identifiable"
+    )
+
+
+def analyse(
+    jac: np.ndarray, items: Sequence[Unknown], *, rtol: float = DEFAULT_RTOL
+) -> Identifiability:
+    """Identifiability of unknowns ``items`` from the identification Jacobian ``jac`` ``(N, K)``.
+
+    The unknowns held fixed to remove the null space are chosen by pivoted QR of the null
+    basis (ties go to the later unknown, e.g. the later joint of a parallel pair).
+    """
+    k_total = jac.shape[1]
+    names = tuple(u.name for u in items)
+    if k_total == 0:
+        return Identifiability(names, np.zeros(0), 0, 1.0, rtol)
+    d = scale_columns(jac)
+    # Full V only when there are fewer equations than unknowns (its null rows are needed).
+    _, s, vt = np.linalg.svd(jac / d, full_matrices=jac.shape[0] < k_total)
+    s_full = np.zeros(k_total)
+    s_full[: s.size] = s
+    rank = int(np.sum(s_full > rtol * s_full[0])) if s_full[0] > 0 else 0
+    cond = float(s_full[0] / s_full[rank - 1]) if rank else float("inf")
+    if rank == k_total:
+        return Identifiability(names, s_full, rank, cond, rtol)
+    null = vt[rank:].T  # (K, k) basis of the directions the data cannot see (scaled units)
+    _, _, piv = scipy.linalg.qr(null.T[:, ::-1], pivoting=True)
+    pivots = k_total - 1 - piv[: null.shape[1]]
+    basis = null @ np.linalg.inv(null[pivots])  # each column: 1 at its pivot, 0 at others
+    messages, directions = [], []
+    for j in np.argsort(pivots):
+        change = basis[:, j] / d  # back to rad / mm
+        scaled = np.abs(basis[:, j])
+        coeffs = {int(i): float(change[i]) for i in np.flatnonzero(scaled > 1e-6 * scaled.max())}
+        messages.append(_message(items, coeffs))
+        directions.append({items[i].name: c for i, c in coeffs.items()})
+    removed = tuple(names[i] for i in sorted(pivots))
+    return Identifiability(
+        names, s_full, rank, cond, rtol, tuple(messages), removed, tuple(directions)
+    )

@@ -1,0 +1,419 @@
+"""Identification: the paper's damped iterative least squares, or scipy's ``least_squares``.
+
+``identify(problem)`` checks identifiability at the start point (SVD of the column-scaled
+Jacobian), removes what the data cannot determine (or raises, listing it), solves, and
+returns one ``IdentificationResult`` with the calibrated model, the station poses,
+convergence, residuals before/after, outliers and the parameter covariance.
+
+The damped method is the seed paper's Eq. 4, ``dp = (H^T H + lambda I)^-1 H^T dX``, applied
+to the column-scaled Jacobian through its SVD, with lambda adapted as in Levenberg-Marquardt
+(raised when a step does not lower the cost, lowered when it does).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
+from calib.kinematics import parameter_jacobian, vector_to_model
+from calib.problem import CalibrationProblem, Unknowns
+from calib.robot_model import RobotModel
+from calib.stations import PlatePose, StationPose, frame_to_pose
+
+METHODS = ("damped", "scipy")
+LOSSES = ("linear", "soft_l1", "huber")
+# Median of the norm of a 3D standard normal vector: turns a median residual into sigma.
+_MEDIAN_NORM_3D = 1.5382
+
+
+@dataclass(frozen=True)
+class Accuracy:
+    """Position error statistics over a set of poses, mm (the paper's Tables 4 and 5)."""
+
+    mean_mm: float
+    max_mm: float
+    rms_mm: float
+    n: int
+
+    @classmethod
+    def of(cls, residuals_mm: np.ndarray) -> Accuracy:
+        """From residual vectors ``(m, 3)`` mm."""
+        e = np.linalg.norm(np.asarray(residuals_mm, dtype=float), axis=1)
+        if e.size == 0:
+            return cls(float("nan"), float("nan"), float("nan"), 0)
+        return cls(float(e.mean()), float(e.max()), float(np.sqrt(np.mean(e**2))), int(e.size))
+
+    def as_dict(self) -> dict:
+        return {"mean_mm": self.mean_mm, "max_mm": self.max_mm, "rms_mm": self.rms_mm, "n": self.n}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One identified unknown: start and final value, one-sigma, in display units (deg/mm)."""
+
+    name: str
+    description: str
+    unit: str
+    start: float
+    value: float
+    sigma: float
+
+    @property
+    def change(self) -> float:
+        return self.value - self.start
+
+
+@dataclass
+class IdentificationResult:
+    """What ``identify`` found. Arrays: residuals ``(m, 3)`` mm; covariance ``(K, K)``.
+
+    ``estimates`` are in deg/mm; ``x``/``covariance`` in the solver's rad/mm units, in the
+    order of ``names``. ``residuals_*`` are ``station * xyz_measured - fk(q)`` per capture.
+    """
+
+    problem: CalibrationProblem
+    model: RobotModel
+    stations: dict[str, StationPose]
+    plates: dict[str, PlatePose]
+    names: list[str]
+    x_start: np.ndarray
+    x: np.ndarray
+    covariance: np.ndarray
+    estimates: list[Estimate]
+    identifiability: Identifiability
+    method: str
+    loss: str
+    iterations: int
+    cost_history: list[float]
+    converged: bool
+    message: str
+    residuals_before_mm: np.ndarray
+    residuals_after_mm: np.ndarray
+    capture_ids: list[int]
+    noise_sigma_mm: float
+    outliers: list[int] = field(default_factory=list)
+    dropped: list[int] = field(default_factory=list)
+
+    @property
+    def accuracy_before(self) -> Accuracy:
+        return Accuracy.of(self.residuals_before_mm)
+
+    @property
+    def accuracy_after(self) -> Accuracy:
+        return Accuracy.of(self.residuals_after_mm)
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """``(K,)`` one-sigma of each unknown (rad/mm)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def position_sigma_mm(self, q_rad) -> np.ndarray:
+        """``(m,)`` one-sigma tool-point position uncertainty (mm) at poses ``q_rad`` ``(m, n)``.
+
+        Propagates the robot-parameter block of the covariance: ``sqrt(trace(J C J^T))``.
+        """
+        unknowns = Unknowns(self.problem, exclude=self.identifiability.removed)
+        cols = unknowns.robot_cols
+        jac = parameter_jacobian(self.model, q_rad)[:, :, cols]  # (m, 3, k)
+        cov = self.covariance[: cols.size, : cols.size]
+        return np.sqrt(np.einsum("mik,kl,mil->m", jac, cov, jac))
+
+
+def _damped(
+    unknowns: Unknowns, x0: np.ndarray, *, max_iterations: int, damping: float, xtol_mm: float
+):
+    """Eq. 4 on the scaled Jacobian; returns x, iterations, cost history, converged, message."""
+    x = x0.copy()
+    res, jac = unknowns.residuals(x)
+    r, j = res.ravel(), jac.reshape(res.size, -1)
+    costs = [0.5 * float(r @ r)]
+    lam_rel = damping
+    for it in range(1, max_iterations + 1):
+        d = scale_columns(j)
+        u, s, vt = np.linalg.svd(j / d, full_matrices=False)
+        lam = lam_rel * s[0] ** 2
+        # Minimise |r + J dx|: dx = -(J^T J + lam I)^-1 J^T r, in scaled coordinates.
+        step_scaled = -vt.T @ ((s / (s**2 + lam)) * (u.T @ r))
+        step = step_scaled / d
+        res_new, jac_new = unknowns.residuals(x + step)
+        r_new = res_new.ravel()
+        cost_new = 0.5 * float(r_new @ r_new)
+        if cost_new <= costs[-1] or not np.isfinite(costs[-1]):
+            x, r, j = x + step, r_new, jac_new.reshape(r_new.size, -1)
+            costs.append(cost_new)
+            lam_rel = max(lam_rel / 10.0, 1e-15)
+            if np.linalg.norm(step_scaled) <= xtol_mm:
+                return x, it, costs, True, f"step below {xtol_mm:g} mm after {it} iterations"
+        else:
+            lam_rel *= 10.0
+            if lam_rel > 1e6:
+                return x, it, costs, True, "no step lowers the cost further (local minimum)"
+    return x, max_iterations, costs, False, f"not converged in {max_iterations} iterations"
+
+
+def _scipy(
+    unknowns: Unknowns, x0: np.ndarray, *, loss: str, f_scale: float, max_iterations: int, jac: str
+):
+    from scipy.optimize import least_squares
+
+    def fun(x):
+        return unknowns.residuals(x, jacobian=False)[0].ravel()
+
+    def jacobian(x):
+        res, j = unknowns.residuals(x)
+        return j.reshape(res.size, -1)
+
+    _, j0 = unknowns.residuals(x0)
+    x_scale = 1.0 / scale_columns(j0.reshape(-1, x0.size))
+    sol = least_squares(
+        fun,
+        x0,
+        jac=jacobian if jac == "analytic" else jac,
+        method="trf",
+        loss=loss,
+        f_scale=f_scale,
+        x_scale=x_scale,
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=max_iterations * 10 if jac == "analytic" else None,
+    )
+    r0 = fun(x0)
+    costs = [0.5 * float(r0 @ r0), 0.5 * float(sol.fun @ sol.fun)]
+    return sol.x, int(sol.nfev), costs, bool(sol.status > 0), str(sol.message)
+
+
+def _covariance(jac: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, float]:
+    """Parameter covariance ``(K, K)`` from the residual variance, and the per-axis sigma."""
+    n_eq, k = jac.shape
+    dof = n_eq - k
+    sigma2 = float(res @ res) / dof if dof > 0 else float("nan")
+    d = scale_columns(jac)
+    _, s, vt = np.linalg.svd(jac / d, full_matrices=False)
+    s_inv2 = np.where(s > DEFAULT_RTOL * s[0], 1.0 / s**2, 0.0) if s.size else s
+    cov_scaled = (vt.T * s_inv2) @ vt
+    return sigma2 * cov_scaled / np.outer(d, d), float(np.sqrt(sigma2))
+
+
+def find_outliers(
+    residuals_mm: np.ndarray, *, threshold: float = 5.0, floor_mm: float = 1e-6
+) -> np.ndarray:
+    """``(m,)`` bool: captures whose residual norm exceeds ``threshold`` robust sigmas.
+
+    The noise level comes from the median residual norm (robust to the outliers themselves);
+    residuals below ``floor_mm`` are never outliers (noise-free data).
+    """
+    e = np.linalg.norm(residuals_mm, axis=1)
+    if e.size < 4:
+        return np.zeros(e.shape, bool)
+    sigma = np.median(e) / _MEDIAN_NORM_3D
+    # A 3D normal vector's norm beyond `threshold` sigmas is rare (chi with 3 dof).
+    return (e > threshold * sigma * np.sqrt(3.0)) & (e > floor_mm)
+
+
+def _stations_from(unknowns: Unknowns, poses: np.ndarray):
+    prob, frames = unknowns.problem, unknowns.frames
+    stations = dict(prob.stations)
+    plates = dict(prob.plates)
+    for sid, st in prob.stations.items():
+        f = frames.frame_of[sid]
+        if st.plate is None and not frames.known[f]:
+            xyz, rpy = frame_to_pose(poses[f])
+            stations[sid] = replace(st, xyz_mm=xyz, rpy_deg=rpy)
+    for f, name in enumerate(frames.names):
+        if name.startswith("plate ") and not frames.known[f]:
+            pid = name[len("plate ") :]
+            xyz, rpy = frame_to_pose(poses[f])
+            plates[pid] = replace(prob.plates[pid], xyz_mm=xyz, rpy_deg=rpy)
+    return stations, plates
+
+
+def identify(
+    problem: CalibrationProblem,
+    *,
+    method: str = "damped",
+    loss: str = "linear",
+    f_scale_mm: float = 0.05,
+    max_iterations: int = 100,
+    damping: float = 1e-9,
+    xtol_mm: float = 1e-10,
+    rank_rtol: float = DEFAULT_RTOL,
+    reduce: bool = True,
+    drop_outliers: bool = False,
+    outlier_threshold: float = 5.0,
+    scipy_jac: str = "analytic",
+) -> IdentificationResult:
+    """Identify the problem's unknowns; see the module doc. Raises ``CalibError``.
+
+    - ``method``: ``"damped"`` (Eq. 4; linear loss only) or ``"scipy"`` (``least_squares``
+      ``trf`` with ``loss`` and ``f_scale_mm``; ``scipy_jac`` ``"analytic"`` or ``"2-point"``).
+    - ``damping``: Eq. 4's lambda relative to the largest squared singular value (adapted).
+    - ``reduce``: remove unidentifiable directions and report them (default), or raise
+      a ``CalibError`` that lists them.
+    - ``drop_outliers``: drop the captures flagged as outliers and solve again once.
+    """
+    if method not in METHODS:
+        raise CalibError(f"method {method!r} is not one of {', '.join(METHODS)}")
+    if loss not in LOSSES:
+        raise CalibError(f"loss {loss!r} is not one of {', '.join(LOSSES)}")
+    if method == "damped" and loss != "linear":
+        raise CalibError(f"loss {loss!r} needs method 'scipy' (the damped method is linear)")
+    full = Unknowns(problem)
+    if full.size == 0:
+        raise CalibError("nothing to identify: no free robot parameter and no unknown station")
+    x_full = full.start()
+    res0, jac0 = full.residuals(x_full)
+    ident = analyse(jac0.reshape(res0.size, -1), full.items, rtol=rank_rtol)
+    if ident.deficient and not reduce:
+        raise CalibError(
+            f"the data cannot identify {full.size - ident.rank} of {full.size} unknowns: "
+            + "; ".join(ident.messages)
+            + " (allow reduction, or fix these parameters in the model's free lists)"
+        )
+    unknowns = Unknowns(problem, exclude=ident.removed) if ident.deficient else full
+    x0 = unknowns.start()
+    if method == "damped":
+        x, iterations, costs, converged, message = _damped(
+            unknowns, x0, max_iterations=max_iterations, damping=damping, xtol_mm=xtol_mm
+        )
+    else:
+        x, iterations, costs, converged, message = _scipy(
+            unknowns,
+            x0,
+            loss=loss,
+            f_scale=f_scale_mm,
+            max_iterations=max_iterations,
+            jac=scipy_jac,
+        )
+    res, jac = unknowns.residuals(x)
+    cov, sigma = _covariance(jac.reshape(res.size, -1), res.ravel())
+    outliers = find_outliers(res, threshold=outlier_threshold)
+    outlier_ids = [problem.capture_ids[i] for i in np.flatnonzero(outliers)]
+    if drop_outliers and outlier_ids:
+        again = identify(
+            problem.subset(~outliers),
+            method=method,
+            loss=loss,
+            f_scale_mm=f_scale_mm,
+            max_iterations=max_iterations,
+            damping=damping,
+            xtol_mm=xtol_mm,
+            rank_rtol=rank_rtol,
+            reduce=reduce,
+            drop_outliers=False,
+            outlier_threshold=outlier_threshold,
+            scipy_jac=scipy_jac,
+        )
+        again.outliers = outlier_ids
+        again.dropped = outlier_ids
+        return again
+    p, poses = unknowns.split(x)
+    stations, plates = _stations_from(unknowns, poses)
+    sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    estimates = [
+        Estimate(
+            u.name,
+            u.description,
+            "deg" if u.is_angle else "mm",
+            float(np.rad2deg(x0[i]) if u.is_angle else x0[i]),
+            float(np.rad2deg(x[i]) if u.is_angle else x[i]),
+            float(np.rad2deg(sig[i]) if u.is_angle else sig[i]),
+        )
+        for i, u in enumerate(unknowns.items)
+    ]
+    return IdentificationResult(
+        problem=problem,
+        model=vector_to_model(problem.model, p),
+        stations=stations,
+        plates=plates,
+        names=unknowns.names,
+        x_start=x0,
+        x=x,
+        covariance=cov,
+        estimates=estimates,
+        identifiability=ident,
+        method=method,
+        loss=loss,
+        iterations=iterations,
+        cost_history=costs,
+        converged=converged,
+        message=message,
+        residuals_before_mm=res0,
+        residuals_after_mm=res,
+        capture_ids=list(problem.capture_ids),
+        noise_sigma_mm=sigma,
+        outliers=outlier_ids,
+    )
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Accuracy at held-out poses before (nominal) and after (calibrated) calibration."""
+
+    before: Accuracy
+    after: Accuracy
+    residuals_before_mm: np.ndarray
+    residuals_after_mm: np.ndarray
+    position_sigma_mm: np.ndarray
+    capture_ids: list[int]
+
+
+def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Validation:
+    """Residuals at the captures of ``held_out`` with the nominal and the calibrated robot.
+
+    Stations identified by ``result`` are used at their identified pose (after) and their
+    starting pose (before). A station of ``held_out`` that is unknown and was not identified
+    has its pose fitted to the held-out data with the robot held fixed, for both models, so
+    only the robot's accuracy is compared. ``position_sigma_mm`` ``(m,)`` is the predicted
+    one-sigma uncertainty of the calibrated tool point at each held-out pose.
+    """
+
+    def residuals(
+        model: RobotModel, stations: Mapping[str, StationPose], plates: Mapping[str, PlatePose]
+    ) -> np.ndarray:
+        fixed = replace(
+            held_out, model=model, stations=dict(stations), plates=dict(plates), free=[]
+        )
+        unknowns = Unknowns(fixed)
+        if unknowns.size == 0:
+            return unknowns.residuals(unknowns.start(), jacobian=False)[0]
+        return identify(fixed).residuals_after_mm
+
+    def identified(found: Mapping, own: Mapping) -> dict:
+        out = dict(own)
+        out.update({k: replace(v, known=True) for k, v in found.items() if k in own})
+        return out
+
+    # Before: the nominal robot with the held-out frames as given (unknown ones fitted).
+    before = residuals(held_out.model, held_out.stations, held_out.plates)
+    after = residuals(
+        result.model,
+        identified(result.stations, held_out.stations),
+        identified(result.plates, held_out.plates),
+    )
+    return Validation(
+        before=Accuracy.of(before),
+        after=Accuracy.of(after),
+        residuals_before_mm=before,
+        residuals_after_mm=after,
+        position_sigma_mm=result.position_sigma_mm(held_out.q_rad),
+        capture_ids=list(held_out.capture_ids),
+    )
+
+
+def held_out_split(
+    problem: CalibrationProblem, *, fraction: float = 0.2, seed: int = 0
+) -> tuple[CalibrationProblem, CalibrationProblem]:
+    """Split captures at random into (calibration, validation) problems."""
+    m = problem.n_captures
+    n_val = int(round(fraction * m))
+    if not 0 < n_val < m:
+        raise CalibError(f"a {fraction:g} held-out split of {m} captures leaves a side empty")
+    rng = np.random.default_rng(seed)
+    val = np.zeros(m, bool)
+    val[rng.choice(m, n_val, replace=False)] = True
+    return problem.subset(~val), problem.subset(val)

@@ -1,0 +1,237 @@
+"""A calibration problem as arrays, and its vector of unknowns.
+
+``CalibrationProblem`` holds the captures (joints, readings, which station each belongs to),
+the station and plate definitions, and which robot parameters are free. ``Unknowns`` lays out
+the vector the solvers change: the free robot parameters, then each frame's free pose
+parameters; ``Unknowns.residuals`` evaluates, for every capture,
+``station_pose * xyz_measured - fk(q)`` and its Jacobian with respect to that vector.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib.kinematics import (
+    describe_parameter,
+    free_mask,
+    model_to_vector,
+    parameter_is_angle,
+    parameter_names,
+    points_and_parameter_jacobian,
+)
+from calib.robot_model import RobotModel
+from calib.stations import (
+    POSE_FIELDS,
+    Frames,
+    PlatePose,
+    StationPose,
+    build_frames,
+    pose_jacobian,
+    transform_points,
+)
+
+MODES = ("small_displacement", "single_point", "laser_tracker")
+
+
+@dataclass
+class CalibrationProblem:
+    """Captures and what to identify from them.
+
+    - ``q_rad`` ``(m, n)`` joint readings; ``xyz_mm`` ``(m, 3)`` readings in each capture's
+      station frame (zeros in ``single_point`` mode).
+    - ``station_ids``: the station of each capture (length m), or one id for all.
+    - ``stations`` / ``plates``: the frames; ``known=False`` ones are identified (position;
+      rotation too with ``identify_rotation``; plates always position and rotation).
+    - ``free``: robot parameter names (``calib.kinematics.parameter_names``) to identify;
+      None uses the model file's ``free`` lists.
+    - ``capture_ids`` / ``sources``: per capture, the log's id and ``"file:line"``, so reports
+      and errors can point at captures (defaults: 0..m-1 and None).
+    """
+
+    model: RobotModel
+    q_rad: np.ndarray
+    xyz_mm: np.ndarray
+    station_ids: Sequence[str] | str
+    stations: Mapping[str, StationPose]
+    mode: str = "small_displacement"
+    plates: Mapping[str, PlatePose] = field(default_factory=dict)
+    free: Sequence[str] | None = None
+    identify_rotation: bool = False
+    capture_ids: Sequence[int] | None = None
+    sources: Sequence[str] | None = None
+
+    def __post_init__(self):
+        q = np.atleast_2d(np.asarray(self.q_rad, dtype=float))
+        n = self.model.n_joints
+        if q.ndim != 2 or q.shape[1] != n:
+            raise CalibError(
+                f"q_rad has shape {np.shape(self.q_rad)}, expected (m, {n}) for the "
+                f"{n}-joint robot {self.model.name!r}"
+            )
+        m = q.shape[0]
+        xyz = np.asarray(self.xyz_mm, dtype=float)
+        if xyz.shape != (m, 3):
+            raise CalibError(f"xyz_mm has shape {xyz.shape}, expected ({m}, 3)")
+        if self.mode not in MODES:
+            raise CalibError(f"mode {self.mode!r} is not one of {', '.join(MODES)}")
+        ids = [self.station_ids] * m if isinstance(self.station_ids, str) else self.station_ids
+        ids = [str(s) for s in ids]
+        if len(ids) != m:
+            raise CalibError(f"station_ids has {len(ids)} entries for {m} captures")
+        self.capture_ids = list(range(m)) if self.capture_ids is None else list(self.capture_ids)
+        if len(self.capture_ids) != m:
+            raise CalibError(f"capture_ids has {len(self.capture_ids)} entries for {m} captures")
+        if self.sources is not None and len(self.sources) != m:
+            raise CalibError(f"sources has {len(self.sources)} entries for {m} captures")
+        for name, arr in (("q_rad", q), ("xyz_mm", xyz)):
+            bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+            if bad.size:
+                raise CalibError(f"{name} is not finite in {self.where(int(bad[0]))}")
+        for i, sid in enumerate(ids):
+            if sid not in self.stations:
+                raise CalibError(f"{self.where(i)}: unknown station {sid!r}")
+        names = parameter_names(self.model)
+        if self.free is not None:
+            for name in self.free:
+                if name not in names:
+                    raise CalibError(f"free parameter {name!r} is not one of the model's")
+        self.q_rad, self.xyz_mm, self.station_ids = q, xyz, ids
+
+    @property
+    def n_captures(self) -> int:
+        return self.q_rad.shape[0]
+
+    def where(self, index: int) -> str:
+        """``"file:line (capture id)"`` or ``"capture id"`` of capture ``index``."""
+        cid = self.capture_ids[index]
+        if self.sources is not None and self.sources[index]:
+            return f"{self.sources[index]} (capture {cid})"
+        return f"capture {cid}"
+
+    def free_mask(self) -> np.ndarray:
+        """``(P,)`` bool: robot parameters to identify."""
+        if self.free is None:
+            return free_mask(self.model)
+        names = parameter_names(self.model)
+        return np.array([n in set(self.free) for n in names])
+
+    def subset(self, keep: np.ndarray) -> CalibrationProblem:
+        """The same problem with only the captures where ``keep`` ``(m,)`` bool is True."""
+        keep = np.asarray(keep, dtype=bool)
+        return CalibrationProblem(
+            model=self.model,
+            q_rad=self.q_rad[keep],
+            xyz_mm=self.xyz_mm[keep],
+            station_ids=[s for s, k in zip(self.station_ids, keep, strict=True) if k],
+            stations=self.stations,
+            mode=self.mode,
+            plates=self.plates,
+            free=self.free,
+            identify_rotation=self.identify_rotation,
+            capture_ids=[c for c, k in zip(self.capture_ids, keep, strict=True) if k],
+            sources=None
+            if self.sources is None
+            else [s for s, k in zip(self.sources, keep, strict=True) if k],
+        )
+
+
+@dataclass(frozen=True)
+class Unknown:
+    """One entry of the vector of unknowns: a robot parameter or a frame pose parameter."""
+
+    name: str  # "d3", "station S1.x", "plate P1.roll"
+    description: str  # "d of joint 3", "x of station S1"
+    is_angle: bool
+    robot_index: int | None  # index into the robot parameter vector, or None
+    frame: int | None  # index into Frames, or None
+    pose_index: int | None  # 0..5 into POSE_FIELDS, or None
+
+
+class Unknowns:
+    """The layout of a problem's vector of unknowns and its residual function.
+
+    ``x`` ``(K,)``: free robot parameters (rad/mm) in model order, then frame pose parameters.
+    """
+
+    def __init__(self, problem: CalibrationProblem, *, exclude: Sequence[str] = ()):
+        self.problem = problem
+        model = problem.model
+        self.p0 = model_to_vector(model)
+        self.frames: Frames = build_frames(problem.stations, problem.plates)
+        used = {self.frames.frame_of[s] for s in problem.station_ids}
+        names = parameter_names(model)
+        angle = parameter_is_angle(model)
+        excluded = set(exclude)
+        items: list[Unknown] = []
+        for i in np.flatnonzero(problem.free_mask()):
+            if names[i] not in excluded:
+                desc = describe_parameter(names[i])
+                items.append(Unknown(names[i], desc, bool(angle[i]), int(i), None, None))
+        for f, frame_name in enumerate(self.frames.names):
+            if self.frames.known[f] or f not in used:
+                continue
+            with_rotation = frame_name.startswith("plate") or problem.identify_rotation
+            for k, pose_field in enumerate(POSE_FIELDS[: 6 if with_rotation else 3]):
+                name = f"{frame_name}.{pose_field}"
+                if name not in excluded:
+                    desc = f"{pose_field} of {frame_name}"
+                    items.append(Unknown(name, desc, k >= 3, None, f, k))
+        self.items = tuple(items)
+        self.robot_cols = np.array([u.robot_index for u in items if u.robot_index is not None], int)
+        self.n_robot = self.robot_cols.size
+        self.frame_slots = [(u.frame, u.pose_index) for u in items if u.frame is not None]
+        # Per capture: frame index and local point (seat offset + reading).
+        fo, off = self.frames.frame_of, self.frames.offset_mm
+        self.capture_frame = np.array([fo[s] for s in problem.station_ids], int)
+        self.local_mm = problem.xyz_mm + np.array([off[s] for s in problem.station_ids])
+
+    @property
+    def names(self) -> list[str]:
+        return [u.name for u in self.items]
+
+    @property
+    def size(self) -> int:
+        return len(self.items)
+
+    def start(self) -> np.ndarray:
+        """``(K,)`` the starting values (model file values, station guesses)."""
+        x = np.empty(self.size)
+        x[: self.n_robot] = self.p0[self.robot_cols]
+        for j, (f, k) in enumerate(self.frame_slots):
+            x[self.n_robot + j] = self.frames.poses[f, k]
+        return x
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Full robot parameter vector ``(P,)`` and frame poses ``(F, 6)`` for unknowns ``x``."""
+        p = self.p0.copy()
+        p[self.robot_cols] = x[: self.n_robot]
+        poses = self.frames.poses.copy()
+        for j, (f, k) in enumerate(self.frame_slots):
+            poses[f, k] = x[self.n_robot + j]
+        return p, poses
+
+    def residuals(self, x: np.ndarray, *, jacobian: bool = True):
+        """Residuals ``(m, 3)`` mm (``station * xyz - fk(q)``) and, if asked, d/dx ``(m, 3, K)``."""
+        prob = self.problem
+        p, poses = self.split(x)
+        points, jac_fk = points_and_parameter_jacobian(prob.model, prob.q_rad, p=p)
+        measured = np.empty_like(points)
+        for f in np.unique(self.capture_frame):
+            rows = self.capture_frame == f
+            measured[rows] = transform_points(self.local_mm[rows], poses[f, :3], poses[f, 3:])
+        res = measured - points
+        if not jacobian:
+            return res, None
+        jac = np.zeros(res.shape + (self.size,))
+        jac[:, :, : self.n_robot] = -jac_fk[:, :, self.robot_cols]
+        by_frame: dict[int, np.ndarray] = {}
+        for j, (f, k) in enumerate(self.frame_slots):
+            rows = self.capture_frame == f
+            if f not in by_frame:
+                by_frame[f] = pose_jacobian(self.local_mm[rows], poses[f, 3:])
+            jac[rows, :, self.n_robot + j] = by_frame[f][:, :, k]
+        return res, jac

@@ -1,0 +1,92 @@
+"""Simulated HA06 captures for the calibration tests: noise-free data from the "real" robot.
+
+Poses that bring the real robot's tool point to given targets are found here with a small
+damped Newton solve over the joint Jacobian (vectorised over poses), so these tests depend
+only on the kinematics under test, not on the cell's planning code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calib.kinematics import forward_points, joint_jacobian
+from calib.problem import CalibrationProblem
+from calib.robot_model import RobotModel, ha06_nominal, ha06_real
+from calib.stations import StationPose, rpy_matrix
+
+# A comfortable HA06 configuration (deg) in front of the robot, and the station near it.
+HOME_DEG = np.array([0.0, 60.0, -20.0, 0.0, 60.0, 0.0])
+
+
+def reach(model: RobotModel, targets_mm: np.ndarray, q0_rad: np.ndarray) -> np.ndarray:
+    """Joint angles ``(m, 6)`` that put ``model``'s tool point on ``targets_mm`` ``(m, 3)``."""
+    q = q0_rad.copy()
+    for _ in range(50):
+        err = targets_mm - forward_points(model, q)
+        if np.abs(err).max() < 1e-11:
+            return q
+        jac = joint_jacobian(model, q)  # (m, 3, 6): minimum-norm Newton step per pose
+        dq = np.linalg.solve(jac @ np.swapaxes(jac, 1, 2), err[..., None])
+        q = q + (np.swapaxes(jac, 1, 2) @ dq)[..., 0]
+    raise AssertionError(f"reach did not converge: max error {np.abs(err).max()} mm")
+
+
+def orientations(rng, m: int, spread_deg: float = 35.0) -> np.ndarray:
+    """``(m, 6)`` starting configurations spread around ``HOME_DEG`` (rad)."""
+    return np.deg2rad(HOME_DEG + rng.uniform(-spread_deg, spread_deg, (m, 6)))
+
+
+def station_truth():
+    """True pose of the sensor station (mm, deg) and a deliberately wrong starting guess."""
+    return (1220.0, -300.0, 450.0), (2.0, -3.0, 10.0)
+
+
+def simulate(
+    mode: str,
+    *,
+    m: int = 40,
+    known: bool = True,
+    identify_rotation: bool = False,
+    seed: int = 0,
+    real: RobotModel | None = None,
+    nominal: RobotModel | None = None,
+    spread_deg: float = 35.0,
+) -> tuple[CalibrationProblem, RobotModel]:
+    """A noise-free problem in ``mode`` from the real HA06, and the true model."""
+    real = real or ha06_real()
+    nominal = nominal or ha06_nominal()
+    rng = np.random.default_rng(seed)
+    xyz_true, rpy_true = station_truth()
+    rot = rpy_matrix(np.deg2rad(rpy_true))
+    q0 = orientations(rng, m, spread_deg)
+    if mode == "laser_tracker":
+        q = q0
+        points = forward_points(real, q)
+    else:
+        local = np.zeros((m, 3)) if mode == "single_point" else rng.uniform(-2.4, 2.4, (m, 3))
+        targets = local @ rot.T + np.asarray(xyz_true)
+        q = reach(real, targets, q0)
+        points = forward_points(real, q)
+    xyz = (points - np.asarray(xyz_true)) @ rot  # R^T (p - t), row-wise
+    if mode == "single_point":
+        xyz = np.zeros_like(xyz)
+    if known:
+        station = StationPose(xyz_mm=xyz_true, rpy_deg=rpy_true, known=True)
+    else:
+        guess_xyz = tuple(np.asarray(xyz_true) + [3.0, -2.0, 1.5])
+        guess_rpy = tuple(np.asarray(rpy_true) + ([0.5, -0.4, 0.3] if identify_rotation else 0))
+        station = StationPose(xyz_mm=guess_xyz, rpy_deg=guess_rpy, known=False)
+    problem = CalibrationProblem(
+        nominal, q, xyz, "S1", {"S1": station}, mode=mode, identify_rotation=identify_rotation
+    )
+    return problem, real
+
+
+simulate.station_truth = station_truth  # type: ignore[attr-defined]
+
+
+@pytest.fixture
+def simulated():
+    """The ``simulate`` function (``simulated.station_truth()`` gives the true station)."""
+    return simulate

@@ -1,0 +1,194 @@
+"""Identification from simulated HA06 data: recovery, degenerate data, outliers, uncertainty."""
+
+import numpy as np
+import pytest
+
+from calib.errors import CalibError
+from calib.identify import held_out_split, identify, validate
+from calib.kinematics import model_to_vector, parameter_names
+from calib.problem import CalibrationProblem
+from calib.robot_model import ha06_nominal
+from calib.stations import StationPose, rpy_matrix
+
+MODES = ["laser_tracker", "small_displacement", "single_point"]
+STATION_CASES = [
+    pytest.param(True, False, id="known-station"),
+    pytest.param(False, False, id="unknown-position"),
+    pytest.param(False, True, id="unknown-pose"),
+]
+
+
+def involved(result) -> set[str]:
+    """Unknowns that take part in an unidentifiable direction."""
+    return {name for d in result.identifiability.directions for name in d}
+
+
+def assert_recovers_truth(result, real, xyz_true, rpy_true):
+    names = parameter_names(real)
+    truth = model_to_vector(real)
+    got = model_to_vector(result.model)
+    skip = involved(result)
+    for name, x in zip(result.names, result.x, strict=True):
+        if name in skip:
+            continue
+        if name.startswith("station "):
+            field = name.split(".")[1]
+            st = result.stations["S1"]
+            fields = ("x", "y", "z", "roll", "pitch", "yaw")
+            value = (st.xyz_mm + st.rpy_deg)[fields.index(field)]
+            want = (xyz_true + rpy_true)[fields.index(field)]
+            assert value == pytest.approx(want, abs=1e-8), name
+        else:
+            i = names.index(name)
+            assert got[i] == pytest.approx(truth[i], abs=1e-9), name
+            assert x == pytest.approx(got[i], rel=1e-14)
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize(("known", "rotation"), STATION_CASES)
+def test_noise_free_data_recovers_every_identifiable_parameter(simulated, mode, known, rotation):
+    problem, real = simulated(mode, known=known, identify_rotation=rotation)
+    result = identify(problem)
+    assert result.converged, result.message
+    assert result.accuracy_before.max_mm > 1.0  # the nominal robot is millimetres off
+    assert result.accuracy_after.max_mm < 1e-9
+    assert_recovers_truth(result, real, *simulated.station_truth())
+    expected = 20 + (0 if known else 3) + (3 if rotation else 0)
+    assert len(result.identifiability.names) == expected
+    if mode == "single_point" and rotation:
+        # A zero reading cannot show the station's rotation: reported and left out.
+        assert result.identifiability.removed == (
+            "station S1.roll",
+            "station S1.pitch",
+            "station S1.yaw",
+        )
+        assert "roll of station S1 has no effect" in result.identifiability.messages[0]
+    else:
+        assert not result.identifiability.deficient
+    assert result.cost_history[-1] < result.cost_history[0]
+
+
+@pytest.mark.parametrize("mode", ["laser_tracker", "small_displacement"])
+def test_scipy_reaches_the_same_solution(simulated, mode):
+    problem, _ = simulated(mode, known=False, identify_rotation=True, m=30)
+    damped = identify(problem)
+    lsq = identify(problem, method="scipy")
+    fd = identify(problem, method="scipy", scipy_jac="2-point")
+    np.testing.assert_allclose(lsq.x, damped.x, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(fd.x, damped.x, rtol=0, atol=1e-5)
+    assert lsq.accuracy_after.max_mm < 1e-8
+
+
+def test_parallel_axes_are_named_and_one_is_dropped(simulated):
+    nominal = ha06_nominal().with_free({2: ("alpha", "a", "theta", "d")})
+    problem, _ = simulated("laser_tracker", nominal=nominal, m=30)
+    result = identify(problem)
+    ident = result.identifiability
+    assert ident.rank == len(ident.names) - 1
+    assert ident.messages == (
+        "d of joint 2 and d of joint 3 act along parallel axes: only their sum is identifiable",
+    )
+    assert ident.removed == ("d3",)
+    assert "d3" not in result.names
+    with pytest.raises(CalibError, match="d of joint 2 and d of joint 3 act along parallel"):
+        identify(problem, reduce=False)
+
+
+def test_poses_with_one_orientation_are_detected(simulated):
+    # Joint 1 fixed and q2 + q3 constant (the axes are parallel) with the wrist still: the
+    # tool keeps one orientation while it moves in a plane.
+    base, _ = simulated("laser_tracker", m=30)
+    q = np.tile(np.deg2rad([10.0, 60.0, -20.0, 5.0, 50.0, 15.0]), (30, 1))
+    step = np.deg2rad(np.linspace(-30, 30, 30))
+    q[:, 1] += step
+    q[:, 2] -= step
+    problem = CalibrationProblem(
+        base.model, q, np.random.default_rng(1).uniform(-500, 500, (30, 3)), "S1", base.stations,
+        mode="laser_tracker",
+    )
+    result = identify(problem)
+    ident = result.identifiability
+    assert ident.deficient
+    removed = set(ident.removed)
+    # The wrist offsets only shift the tool by a constant when its orientation is constant.
+    assert {"theta6", "d6", "a6"} & removed
+    assert len(ident.messages) == len(ident.removed)
+    with pytest.raises(CalibError, match="cannot identify"):
+        identify(problem, reduce=False)
+
+
+def test_too_few_poses_are_detected_and_named(simulated):
+    problem, _ = simulated("small_displacement", known=False, m=5)
+    result = identify(problem)
+    ident = result.identifiability
+    assert ident.rank <= 15 < len(ident.names)
+    assert len(ident.removed) == len(ident.names) - ident.rank
+    assert all(" of joint " in msg or " of station " in msg for msg in ident.messages)
+
+
+@pytest.fixture
+def noisy(simulated):
+    problem, real = simulated("laser_tracker", known=False, identify_rotation=True, m=120)
+    rng = np.random.default_rng(7)
+    sigma = 0.018
+    problem.xyz_mm = problem.xyz_mm + rng.normal(0, sigma, problem.xyz_mm.shape)
+    return problem, real, sigma
+
+
+def test_uncertainty_matches_the_simulated_noise(noisy):
+    problem, real, sigma = noisy
+    result = identify(problem)
+    assert result.noise_sigma_mm == pytest.approx(sigma, rel=0.2)
+    truth = model_to_vector(real)
+    names = parameter_names(real)
+    robot = [(n, x, s) for n, x, s in zip(result.names, result.x, result.sigma, strict=True)
+             if not n.startswith("station")]
+    z = np.array([(x - truth[names.index(n)]) / s for n, x, s in robot])
+    assert np.all(np.abs(z) < 5), z  # errors are of the size the covariance predicts
+    assert np.sqrt(np.mean(z**2)) < 2.5
+    pos = result.position_sigma_mm(problem.q_rad[:10])
+    assert pos.shape == (10,) and np.all(pos > 0) and np.all(pos < sigma * 3)
+
+
+def test_outliers_are_reported_by_id_and_dropped_on_request(noisy):
+    problem, _, _ = noisy
+    problem.xyz_mm[[5, 40]] += [2.0, -1.5, 1.0]
+    problem.capture_ids = [100 + i for i in range(problem.n_captures)]
+    result = identify(problem)
+    assert result.outliers == [105, 140]
+    assert result.dropped == []
+    again = identify(problem, drop_outliers=True)
+    assert again.dropped == [105, 140]
+    assert again.accuracy_after.max_mm < result.accuracy_after.max_mm
+    assert 105 not in again.capture_ids and again.problem.n_captures == problem.n_captures - 2
+    robust = identify(problem, method="scipy", loss="soft_l1", f_scale_mm=0.05)
+    assert robust.accuracy_after.mean_mm < result.accuracy_after.mean_mm
+
+
+def test_held_out_validation_improves(noisy):
+    problem, _, _ = noisy
+    cal, val = held_out_split(problem, fraction=0.25, seed=3)
+    result = identify(cal)
+    check = validate(result, val)
+    assert check.before.n == check.after.n == val.n_captures == 30
+    assert check.after.mean_mm < 0.1 < check.before.mean_mm
+    assert check.position_sigma_mm.shape == (30,)
+
+
+def test_bad_problems_are_calib_errors():
+    model = ha06_nominal()
+    st = {"S1": StationPose(known=True)}
+    with pytest.raises(CalibError, match=r"expected \(m, 6\)"):
+        CalibrationProblem(model, np.zeros((4, 5)), np.zeros((4, 3)), "S1", st)
+    with pytest.raises(CalibError, match="unknown station 'S2'"):
+        CalibrationProblem(model, np.zeros((2, 6)), np.zeros((2, 3)), ["S1", "S2"], st)
+    with pytest.raises(CalibError, match="not finite in capture 1"):
+        xyz = np.zeros((2, 3))
+        xyz[1, 0] = np.nan
+        CalibrationProblem(model, np.zeros((2, 6)), xyz, "S1", st)
+    problem = CalibrationProblem(model, np.zeros((2, 6)), np.zeros((2, 3)), "S1", st)
+    with pytest.raises(CalibError, match="needs method 'scipy'"):
+        identify(problem, loss="huber")
+    with pytest.raises(CalibError, match="nothing to identify"):
+        identify(CalibrationProblem(model, np.zeros((2, 6)), np.zeros((2, 3)), "S1", st, free=[]))
+    assert rpy_matrix(np.zeros(3)).shape == (3, 3)
