@@ -16,7 +16,11 @@ import sys
 import typer
 from typer.core import TyperGroup
 
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = (
+    "lvdt_daemon.cli.cell_cmds",
+    "lvdt_daemon.cli.daemon_cmds",
+    "lvdt_daemon.cli.capture_cmds",
+)
 
 
 def user_error_types() -> tuple[type[BaseException], ...]:

@@ -1,0 +1,343 @@
+"""Client commands: ``status``, ``watch``, ``capture`` (one pose or ``--plan``),
+``session open|close|list|note|station``, and the file commands ``export`` / ``import``.
+
+All daemon traffic goes through ``lvdt_daemon.client.Client``; errors are raised (the app
+prints one line and exits 1).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from lvdt_daemon.cli.cell_cmds import parse_numbers
+
+session_app = typer.Typer(help="Capture sessions: one log file each.", no_args_is_help=True)
+
+SocketOpt = Annotated[
+    Path,
+    typer.Option("--socket", envvar="LVDT_SOCKET", help="The daemon's Unix socket."),
+]
+DEFAULT_SOCKET = Path("/run/lvdt/lvdtd.sock")
+
+
+def _client(socket: Path):
+    from lvdt_daemon.client import Client
+
+    return Client(socket)
+
+
+def _station_spec(xyz: str | None, rpy: str | None, known: bool) -> dict:
+    return {
+        "xyz_mm": list(parse_numbers(xyz, count=3, option="--xyz")) if xyz else [0.0] * 3,
+        "rpy_deg": list(parse_numbers(rpy, count=3, option="--rpy")) if rpy else [0.0] * 3,
+        "known": known,
+    }
+
+
+def status(
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the raw status.")] = False,
+) -> None:
+    """Show the daemon's device state, rates, health counters and open session."""
+    with _client(socket) as client:
+        st = client.status()
+    if as_json:
+        typer.echo(json.dumps(st, indent=2))
+        return
+    reason = f" ({st['reason']})" if st["reason"] else ""
+    typer.echo(f"device:   {st['state']}{reason}: {st['device']}")
+    typer.echo(f"rate:     {st['rate_hz']:.1f} samples/s, {st['samples']} received, "
+               f"ring {st['ring']['length']}/{st['ring']['capacity']}")
+    if st["latest"]:
+        x, y, z = st["latest"]["xyz_mm"]
+        typer.echo(f"latest:   x={x:+.4f} y={y:+.4f} z={z:+.4f} mm"
+                   + ("" if st["latest"]["usable"] else " (not usable)"))
+    health = ", ".join(f"{k}={v}" for k, v in st["health"].items() if v and k != "frames")
+    typer.echo(f"health:   {st['health'].get('frames', 0)} frames; {health or 'no errors'}")
+    typer.echo(f"captures: {st['captures']['ok']} ok, {st['captures']['rejected']} rejected; "
+               f"joints from {st['joint_source']}")
+    s = st["session"]
+    typer.echo(f"session:  {s['name']} ({s['mode']}, {s['captures']} captures, {s['path']})"
+               if s else "session:  none open")
+
+
+def watch(
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    rate: Annotated[float, typer.Option("--rate", help="Updates per second.", min=0.1,
+                                        max=1000)] = 10.0,
+    count: Annotated[int | None, typer.Option("--count", help="Stop after N samples.",
+                                              min=1)] = None,
+    plain: Annotated[bool, typer.Option("--plain", help="One line per update, no live "
+                                        "view.")] = False,
+) -> None:
+    """Live view of the ball centre in the measuring cube, with device health."""
+    import sys
+    import time
+
+    from lvdt_daemon.cli.watch_view import plain_line, render
+
+    client = _client(socket)
+    stream = client.watch(rate)
+    status = client.status()
+    next(stream)  # the watch acknowledgement
+    seen = 0
+    live = None
+    if not plain and sys.stdout.isatty():
+        from rich.live import Live
+
+        live = Live(render(None, status), refresh_per_second=min(rate, 20))
+        live.start()
+    try:
+        last_status = time.monotonic()
+        sample = None
+        for msg in stream:
+            if msg.get("class") == "sample":
+                sample = msg
+                seen += 1
+            if live is None:
+                typer.echo(plain_line(msg))
+            else:
+                if time.monotonic() - last_status > 1.0 or msg.get("class") == "device":
+                    status, last_status = client.status(), time.monotonic()
+                live.update(render(sample, status))
+            if count is not None and seen >= count:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stream.close()
+        client.close()
+        if live is not None:
+            live.stop()
+
+
+def _parse_joints(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    return list(parse_numbers(text, count=None, option="--joints"))
+
+
+def capture(
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    joints: Annotated[str | None, typer.Option("--joints", help="Joint angles q1,...,qN "
+                                               "in degrees (joint source 'request').")] = None,
+    station: Annotated[str | None, typer.Option("--station", help="Station id.")] = None,
+    tag: Annotated[str | None, typer.Option("--tag", help="Free text stored with it.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Record even if unsettled or with a "
+                                        "gap (flagged).")] = False,
+    timeout: Annotated[float | None, typer.Option("--timeout", help="Settle timeout, s.",
+                                                  min=0.01)] = None,
+    plan: Annotated[Path | None, typer.Option("--plan", help="Pose plan (JSON or CSV): "
+                                              "guided capture of every pose.")] = None,
+    joint_tolerance: Annotated[float, typer.Option("--joint-tolerance-deg", help="With "
+                               "--plan: how close the robot must be to a pose.")] = 0.05,
+    pose_timeout: Annotated[float, typer.Option("--pose-timeout", help="With --plan: how long "
+                            "to wait for the robot to reach a pose, s.")] = 60.0,
+) -> None:
+    """Capture one pose (prints the log record), or every pose of a plan with --plan."""
+    if plan is not None:
+        if joints is not None or station is not None or tag is not None:
+            raise typer.BadParameter("--plan takes its joints, station and tags from the plan")
+        _capture_plan(socket, plan, force=force, tolerance=joint_tolerance,
+                      pose_timeout=pose_timeout)
+        return
+    with _client(socket) as client:
+        record = client.capture(_parse_joints(joints), station=station, tag=tag, force=force,
+                                timeout_s=timeout)
+    typer.echo(json.dumps(record))
+
+
+def _capture_plan(socket: Path, plan_path: Path, *, force: bool, tolerance: float,
+                  pose_timeout: float) -> None:
+    from lvdt_daemon.guided import StopPlan, run_plan
+    from lvdt_daemon.plan_file import read_plan
+
+    plan = read_plan(plan_path)
+    name = plan_path.stem
+
+    def ask(pose, k, m):
+        planned = ",".join(f"{q:g}" for q in pose.joints_deg)
+        answer = typer.prompt(
+            f"pose {k}/{m} (#{pose.pose}): move the robot to {planned}; Enter to capture "
+            "with these joints, or type the controller's q1,...,qN; s skips, q quits",
+            default="", show_default=False,
+        ).strip()
+        if answer.lower() == "q":
+            raise StopPlan()
+        if answer.lower() == "s":
+            return None
+        if not answer:
+            return list(pose.joints_deg)
+        return list(parse_numbers(answer, count=len(pose.joints_deg), option="joints"))
+
+    def report(pose, k, m, record, error):
+        if record is not None:
+            x, y, z = record["xyz_mm"]
+            flags = f" flags={','.join(record['flags'])}" if record.get("flags") else ""
+            typer.echo(f"[{k}/{m}] pose {pose.pose}: capture {record['id']} "
+                       f"x={x:+.4f} y={y:+.4f} z={z:+.4f} mm{flags}")
+        else:
+            typer.echo(f"[{k}/{m}] pose {pose.pose}: not captured: {error}", err=True)
+
+    with _client(socket) as client:
+        run = run_plan(client, plan, name, ask_joints=ask, report=report,
+                       joint_tolerance_deg=tolerance, pose_timeout_s=pose_timeout, force=force)
+    typer.echo(f"session {run.session}: {len(run.captured)} of {len(plan.poses)} poses "
+               f"captured, {len(run.skipped)} not" + (" (stopped)" if run.stopped else ""))
+    if not run.captured:
+        raise typer.Exit(code=1)
+
+
+@session_app.command("open")
+def session_open(
+    name: Annotated[str | None, typer.Argument(help="Session name (default: date and "
+                                               "time).")] = None,
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    mode: Annotated[str, typer.Option("--mode", help="small_displacement or "
+                                      "single_point.")] = "small_displacement",
+    robot: Annotated[str | None, typer.Option("--robot", help="Robot name for the "
+                                              "log header.")] = None,
+    station: Annotated[str | None, typer.Option("--station", help="A station id to "
+                                                "declare.")] = None,
+    xyz: Annotated[str | None, typer.Option("--xyz", help="Its approximate position in the "
+                                            "robot base frame X,Y,Z mm.")] = None,
+    rpy: Annotated[str | None, typer.Option("--rpy", help="Its orientation roll,pitch,yaw "
+                                            "deg.")] = None,
+    known: Annotated[bool, typer.Option("--known", help="The station pose is known "
+                                        "precisely (held fixed).")] = False,
+    raw: Annotated[bool, typer.Option("--raw", help="Also record every raw sample for "
+                                      "'lvdtctl decode'.")] = False,
+) -> None:
+    """Open a capture session (one log file in the daemon's log directory)."""
+    if station is None and (xyz or rpy or known):
+        raise typer.BadParameter("--xyz/--rpy/--known describe a --station")
+    stations = {station: _station_spec(xyz, rpy, known)} if station else None
+    with _client(socket) as client:
+        info = client.session_open(name, mode=mode, robot=robot, stations=stations, raw=raw)
+    typer.echo(f"opened session {info['name']} ({info['mode']}): {info['path']}")
+
+
+@session_app.command("close")
+def session_close(*, socket: SocketOpt = DEFAULT_SOCKET) -> None:
+    """Close the open session."""
+    with _client(socket) as client:
+        info = client.session_close()
+    typer.echo(f"closed session {info['name']}: {info['captures']} captures in {info['path']}")
+
+
+@session_app.command("list")
+def session_list(
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """List the sessions in the daemon's log directory, newest first."""
+    with _client(socket) as client:
+        sessions = client.session_list()
+    if as_json:
+        typer.echo(json.dumps(sessions, indent=2))
+        return
+    if not sessions:
+        typer.echo("no sessions")
+    for s in sessions:
+        if "error" in s:
+            typer.echo(f"  {s['name']}: unreadable: {s['error']}")
+            continue
+        state = "open" if s["open"] else ("closed" if s["closed"] else "not closed")
+        typer.echo(f"{'*' if s['open'] else ' '} {s['name']}: {s['mode']}, {s['captures']} "
+                   f"captures ({s['flagged']} flagged), stations {','.join(s['stations']) or '-'}"
+                   f", {state}, created {s['created']}")
+
+
+@session_app.command("note")
+def session_note(
+    text: Annotated[str, typer.Argument(help="The note.")],
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+) -> None:
+    """Add an operator note to the open session."""
+    with _client(socket) as client:
+        reply = client.note(text)
+    typer.echo(f"noted in session {reply['session']}")
+
+
+@session_app.command("station")
+def session_station(
+    station: Annotated[str, typer.Argument(help="Station id.")],
+    *,
+    socket: SocketOpt = DEFAULT_SOCKET,
+    xyz: Annotated[str | None, typer.Option("--xyz", help="Approximate position X,Y,Z mm "
+                                            "in the robot base frame.")] = None,
+    rpy: Annotated[str | None, typer.Option("--rpy", help="Orientation roll,pitch,yaw "
+                                            "deg.")] = None,
+    known: Annotated[bool, typer.Option("--known", help="Pose known precisely.")] = False,
+) -> None:
+    """Add a station to the open session."""
+    spec = _station_spec(xyz, rpy, known)
+    with _client(socket) as client:
+        info = client.session_station(station, **spec)
+    typer.echo(f"session {info['name']}: stations {', '.join(info['stations'])}")
+
+
+def export(
+    log: Annotated[Path, typer.Argument(help="Capture log (JSONL).")],
+    *,
+    out: Annotated[Path | None, typer.Option("-o", "--out", help="CSV file (default: the "
+                                             "log's name with .csv).")] = None,
+    include_flagged: Annotated[bool, typer.Option("--include-flagged", help="Also export "
+                                                  "flagged captures.")] = False,
+) -> None:
+    """Export a capture log to CSV (id,station,q1..qN,x_mm,y_mm,z_mm)."""
+    from lvdt_daemon.capture_log import export_csv, read_capture_log
+
+    cl = read_capture_log(log)
+    for w in cl.warnings:
+        typer.echo(f"warning: {w}", err=True)
+    target = out if out is not None else log.with_suffix(".csv")
+    n = export_csv(cl, target, include_flagged=include_flagged)
+    skipped = len(cl.captures) - n
+    typer.echo(f"wrote {n} captures to {target}"
+               + (f" ({skipped} flagged left out)" if skipped else ""))
+
+
+def import_(
+    csv_file: Annotated[Path, typer.Argument(help="CSV: id,station,q1..qN,x_mm,y_mm,z_mm.")],
+    *,
+    out: Annotated[Path, typer.Option("-o", "--out", help="Capture log to write (must not "
+                                      "exist).")],
+    mode: Annotated[str, typer.Option("--mode", help="laser_tracker, small_displacement or "
+                                      "single_point.")] = "laser_tracker",
+    robot: Annotated[str | None, typer.Option("--robot", help="Robot name.")] = None,
+    station: Annotated[str | None, typer.Option("--station", help="A station id whose pose "
+                                                "you know.")] = None,
+    xyz: Annotated[str | None, typer.Option("--xyz", help="Its position X,Y,Z mm.")] = None,
+    rpy: Annotated[str | None, typer.Option("--rpy", help="Its roll,pitch,yaw deg.")] = None,
+    known: Annotated[bool, typer.Option("--known", help="That pose is known precisely.")]
+    = False,
+) -> None:
+    """Import a CSV of joints and measured points (e.g. a laser tracker) as a capture log."""
+    from lvdt_daemon.capture_log import MODES, CaptureLogError, Station, import_csv
+
+    if mode not in MODES:
+        raise CaptureLogError(f"--mode: {mode!r} is not one of {', '.join(MODES)}")
+    stations = {station: Station(**_station_spec(xyz, rpy, known))} if station else None
+    cl = import_csv(csv_file, out, mode=mode, robot=robot, stations=stations)
+    typer.echo(f"wrote {len(cl.captures)} captures ({mode}) to {out}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("status")(status)
+    app.command("watch")(watch)
+    app.command("capture")(capture)
+    app.add_typer(session_app, name="session")
+    app.command("export")(export)
+    app.command("import")(import_)
+

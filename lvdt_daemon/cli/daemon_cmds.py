@@ -1,0 +1,114 @@
+"""``lvdtctl daemon`` (run the acquisition daemon in the foreground) and ``config check``.
+
+Settings priority: defaults < TOML file < ``LVDT_*`` environment < these options.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+config_app = typer.Typer(help="Check daemon configuration files.", no_args_is_help=True)
+
+
+def daemon(
+    *,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="Settings file (TOML); default /etc/lvdt/lvdtd.toml "
+                     "if it exists."),
+    ] = None,
+    port: Annotated[
+        str | None,
+        typer.Option("--port", help="Serial device or pyserial URL of the ADC."),
+    ] = None,
+    protocol: Annotated[
+        str | None, typer.Option("--protocol", help="Serial protocol: binary or ascii.")
+    ] = None,
+    baudrate: Annotated[int | None, typer.Option("--baudrate", help="Serial baud rate.")] = None,
+    can_interface: Annotated[
+        str | None,
+        typer.Option("--can-interface", help="python-can interface (socketcan, ...): use CAN."),
+    ] = None,
+    can_channel: Annotated[
+        str | None, typer.Option("--can-channel", help="CAN channel, e.g. can0.")
+    ] = None,
+    can_bitrate: Annotated[
+        int | None, typer.Option("--can-bitrate", help="CAN bitrate, where the interface "
+                                 "sets it.")
+    ] = None,
+    dbc: Annotated[
+        Path | None, typer.Option("--dbc", help="DBC file describing the ADC's CAN frame.")
+    ] = None,
+    sensor: Annotated[
+        Path | None, typer.Option("--sensor", help="Sensor calibration file (TOML).")
+    ] = None,
+    socket: Annotated[
+        Path | None, typer.Option("--socket", help="Unix socket the daemon listens on.")
+    ] = None,
+    log_dir: Annotated[
+        Path | None, typer.Option("--log-dir", help="Directory of capture-session logs.")
+    ] = None,
+    joint_source: Annotated[
+        str | None,
+        typer.Option("--joint-source", help="Where joints come from: request, tcp or sim."),
+    ] = None,
+    tcp_port: Annotated[
+        int | None, typer.Option("--tcp-port", help="TCP port of the tcp joint source.")
+    ] = None,
+    n_joints: Annotated[
+        int | None, typer.Option("--n-joints", help="Number of robot joints.")
+    ] = None,
+    log_level: Annotated[
+        str, typer.Option("--log-level", help="debug, info, warning or error.")
+    ] = "info",
+) -> None:
+    """Run the acquisition daemon in the foreground (what systemd starts)."""
+    import logging
+    import os
+
+    from lvdt_daemon.daemon import Daemon
+    from lvdt_daemon.settings import SettingsError, load_settings
+
+    level = getattr(logging, log_level.upper(), None)
+    if not isinstance(level, int):
+        raise SettingsError(f"--log-level: unknown level {log_level!r}")
+    # systemd's journal adds its own timestamps.
+    fmt = "%(levelname)s %(name)s: %(message)s" if os.environ.get("INVOCATION_ID") else \
+        "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    logging.basicConfig(level=level, format=fmt)
+    overrides = {
+        "port": port, "protocol": protocol, "baudrate": baudrate,
+        "can_interface": can_interface, "can_channel": can_channel,
+        "can_bitrate": can_bitrate, "dbc": dbc, "sensor": sensor, "socket": socket,
+        "log_dir": log_dir, "joint_source": joint_source, "tcp_port": tcp_port,
+        "n_joints": n_joints,
+    }
+    settings = load_settings(config, os.environ, overrides)
+    Daemon(settings).run()
+
+
+@config_app.command("check")
+def config_check(
+    file: Annotated[Path, typer.Argument(help="Settings file (TOML) to validate.")],
+    show: Annotated[bool, typer.Option("--show", help="Print the resulting settings.")] = False,
+) -> None:
+    """Validate one daemon settings file (environment variables are not applied)."""
+    from lvdt_daemon.settings import describe, load_settings
+
+    settings = load_settings(file, env={}, overrides={})
+    dev = settings.device
+    where = f"CAN {dev.can_interface}:{dev.can_channel}" if dev.transport == "can" else \
+        f"serial {dev.port} ({dev.protocol}, {dev.baudrate} baud)"
+    typer.echo(f"{file}: ok: {where}, socket {settings.daemon.socket}, "
+               f"logs in {settings.daemon.log_dir}, joints from {settings.joints.joint_source}")
+    if show:
+        typer.echo(json.dumps(describe(settings), indent=2))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("daemon")(daemon)
+    app.add_typer(config_app, name="config")

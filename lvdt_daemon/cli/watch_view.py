@@ -1,0 +1,72 @@
+"""The ``lvdtctl watch`` live view: ball-centre xyz inside the measuring cube, and health."""
+
+from __future__ import annotations
+
+from rich.console import Group
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+BAR_WIDTH = 41
+
+
+def position_bar(value: float, lo: float, hi: float, *, width: int = BAR_WIDTH) -> Text:
+    """A ``[----|----]`` bar with ``value``'s place between the cube walls ``lo``..``hi``."""
+    inside = lo <= value <= hi
+    frac = (min(max(value, lo), hi) - lo) / (hi - lo) if hi > lo else 0.5
+    pos = round(frac * (width - 1))
+    cells = ["-"] * width
+    cells[width // 2] = "+"  # the zero-indication point (centre of a symmetric cube)
+    cells[pos] = "#"
+    bar = Text("[")
+    bar.append("".join(cells), style="green" if inside else "bold red")
+    bar.append("]")
+    return bar
+
+
+def render(sample: dict | None, status: dict | None) -> Group:
+    """The whole view from the latest ``sample`` message and ``status`` reply."""
+    rng = (status or {}).get("range_mm") or {"min": [-2.5] * 3, "max": [2.5] * 3}
+    table = Table(title="ball centre (sensor frame)", expand=False)
+    for col in ("axis", "mm", f"cube {rng['min'][0]:g} .. {rng['max'][0]:g} mm", "counts"):
+        table.add_column(col)
+    if sample is not None:
+        for i, axis in enumerate("xyz"):
+            value = sample["xyz_mm"][i]
+            table.add_row(axis, f"{value:+.4f}", position_bar(value, rng["min"][i],
+                                                                rng["max"][i]),
+                          str(sample["counts"][i]))
+    else:
+        table.add_row("-", "no samples", "", "")
+    lines = []
+    if status is not None:
+        state = status["state"]
+        style = "green" if state == "connected" else "bold red"
+        head = Text("device: ")
+        head.append(state, style=style)
+        if status.get("reason"):
+            head.append(f" ({status['reason']})")
+        head.append(f"  {status['device']}  {status['rate_hz']:.0f} samples/s")
+        lines.append(head)
+        if sample is not None and not sample["usable"]:
+            lines.append(Text(f"sample not usable: status 0x{sample['status']:02x}, "
+                              f"in range {sample['in_range']}", style="bold red"))
+        bad = {k: v for k, v in status["health"].items() if v and k != "frames"}
+        lines.append(Text("health: " + (", ".join(f"{k}={v}" for k, v in bad.items())
+                                        or "no errors")))
+        session = status.get("session")
+        lines.append(Text(f"session: {session['name']} ({session['mode']}, "
+                          f"{session['captures']} captures)" if session else "session: none"))
+    return Group(table, Panel(Group(*lines), title="health"))
+
+
+def plain_line(message: dict) -> str:
+    """One text line per stream message, for pipes and logs."""
+    if message.get("class") == "sample":
+        x, y, z = message["xyz_mm"]
+        flag = "" if message["usable"] else f" UNUSABLE status=0x{message['status']:02x}"
+        return f"{message['seq']:>6} x={x:+.4f} y={y:+.4f} z={z:+.4f} mm{flag}"
+    if message.get("class") == "device":
+        reason = f" ({message['reason']})" if message.get("reason") else ""
+        return f"device {message['state']}{reason}"
+    return str(message)
