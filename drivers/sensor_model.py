@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from drivers.errors import LvdtError, SensorFileError
 
@@ -86,14 +86,17 @@ class _SensorFileSchema(BaseModel):
             )
         return value
 
-    @model_validator(mode="after")
-    def _range_ordered(self) -> _SensorFileSchema:
-        for axis, lo, hi in zip("xyz", self.range_min_mm, self.range_max_mm, strict=True):
-            if not lo < hi:
-                raise ValueError(
-                    f"range_min_mm must be < range_max_mm on every axis; {axis}: {lo} >= {hi}"
-                )
-        return self
+    @field_validator("range_max_mm")
+    @classmethod
+    def _range_ordered(cls, value: Vec3, info: ValidationInfo) -> Vec3:
+        lows = info.data.get("range_min_mm")
+        if lows is not None:
+            for axis, lo, hi in zip("xyz", lows, value, strict=True):
+                if not lo < hi:
+                    raise ValueError(
+                        f"must exceed range_min_mm on every axis; {axis}: {hi} <= {lo}"
+                    )
+        return value
 
 
 def _format_validation_error(source: str, exc: ValidationError) -> str:

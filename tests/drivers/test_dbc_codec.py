@@ -1,0 +1,125 @@
+"""CAN frames through DBC files: the shipped layout, and a user's different layout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.codecs.dbc import DbcCodec, default_dbc_path
+from drivers.errors import ConfigError
+from drivers.sample import Frame
+
+# Extended ID 0x2A0, big-endian (Motorola) int16 channels scaled x4 offset -100,
+# a 4-bit counter and an 8-bit status byte; plus an unrelated message.
+OTHER_DBC = Path(__file__).parent / "data" / "other_adc.dbc"
+OTHER_SIGNALS = {"ch0": "ai_x", "ch1": "ai_y", "ch2": "ai_z", "seq": "counter", "status": "flags"}
+
+
+def other_codec() -> DbcCodec:
+    return DbcCodec(OTHER_DBC, message="AI_PDO", signals=OTHER_SIGNALS)
+
+
+def test_default_layout_hand_written_message():
+    # x=1000 (e8 03), y=-2 (fe ff), z=0x1234 (34 12), seq 200, status 0x10.
+    msg = can.Message(
+        arbitration_id=0x181, is_extended_id=False, data=bytes.fromhex("e803feff3412c810")
+    )
+    frame = DbcCodec().decode(msg)
+    assert frame == Frame(seq=200, device_time_us=None, counts=(1000, -2, 0x1234), status=0x10)
+
+
+def test_other_layout_hand_written_message():
+    # Big-endian raw x=0x0100 (256 -> 256*4-100 = 924), y=0xFFFF (-1 -> -104),
+    # z=0x8000 (-32768 -> -131172); byte 6 high nibble = counter 9; byte 7 = status 0x03.
+    msg = can.Message(
+        arbitration_id=0x2A0, is_extended_id=True, data=bytes.fromhex("0100ffff80009003")
+    )
+    frame = other_codec().decode(msg)
+    assert frame == Frame(seq=9, device_time_us=None, counts=(924, -104, -131172), status=3)
+    assert isinstance(frame.counts[0], int)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_fast_decoder_equals_cantools(data):
+    for dbc, name, signals in (
+        (None, "LVDT_SAMPLE", ("ch0_counts", "ch1_counts", "ch2_counts", "seq", "status")),
+        (OTHER_DBC, "AI_PDO", ("ai_x", "ai_y", "ai_z", "counter", "flags")),
+    ):
+        codec = DbcCodec(dbc, message=name, signals=OTHER_SIGNALS if dbc else None)
+        path = dbc if dbc is not None else default_dbc_path()
+        reference = cantools.database.load_file(str(path)).get_message_by_name(name)
+        expected = reference.decode(data, decode_choices=False)
+        assert codec.decode_values(data) == tuple(expected[s] for s in signals)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    # Representable counts are 4 * raw - 100 for an int16 raw value.
+    st.tuples(*[st.integers(-32768, 32767).map(lambda raw: 4 * raw - 100)] * 3),
+    st.integers(0, 15),
+    st.integers(0, 255),
+)
+def test_encode_decode_round_trip_other_layout(counts, seq, status):
+    codec = other_codec()
+    frame = Frame(seq, None, counts, status)
+    assert codec.decode(codec.encode(frame)) == frame
+
+
+def test_sequence_wraps_at_the_signal_width():
+    codec = other_codec()
+    for seq in (14, 15, 0, 3):
+        codec.decode(codec.encode(Frame(seq, None, (0, 0, 0), 0)))
+    assert codec.health.seq_gaps == 2 and codec.health.gap_events == 1
+
+
+def test_error_frames_other_ids_and_short_payloads_are_counted():
+    codec = DbcCodec()
+    assert codec.decode(can.Message(is_error_frame=True, arbitration_id=0x08)) is None
+    assert codec.decode(can.Message(is_error_frame=True, arbitration_id=0x40)) is None
+    assert codec.decode(can.Message(arbitration_id=0x182, data=bytes(8))) is None
+    assert (
+        codec.decode(can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(4))) is None
+    )
+    h = codec.health
+    assert (h.can_error_frames, h.bus_off, h.ignored_messages, h.malformed, h.frames) == (
+        2,
+        1,
+        1,
+        1,
+        0,
+    )
+
+
+def test_dbc_without_sequence_signal_still_decodes():
+    codec = DbcCodec(
+        OTHER_DBC,
+        message="AI_PDO",
+        signals={"ch0": "ai_x", "ch1": "ai_y", "ch2": "ai_z", "status": "flags"},
+    )
+    first = codec.decode(can.Message(arbitration_id=0x2A0, data=bytes(8)))
+    second = codec.decode(can.Message(arbitration_id=0x2A0, data=bytes(8)))
+    assert (first.seq, second.seq) == (0, 1)
+    assert codec.health.seq_gaps == 0
+
+
+def test_configuration_errors_name_what_is_wrong(tmp_path):
+    with pytest.raises(ConfigError, match="no signal 'nope' for ch1"):
+        DbcCodec(signals={"ch1": "nope"})
+    with pytest.raises(ConfigError, match="several messages"):
+        DbcCodec(OTHER_DBC, signals=OTHER_SIGNALS)
+    with pytest.raises(ConfigError, match="no message 'AI_X'"):
+        DbcCodec(OTHER_DBC, message="AI_X")
+    with pytest.raises(ConfigError, match="unknown signal roles"):
+        DbcCodec(signals={"x": "ch0_counts"})
+    with pytest.raises(ConfigError, match="DBC file not found"):
+        DbcCodec(tmp_path / "missing.dbc")
+    broken = tmp_path / "broken.dbc"
+    broken.write_text("BO_ this is not a DBC\n")
+    with pytest.raises(ConfigError, match="broken.dbc"):
+        DbcCodec(broken)
