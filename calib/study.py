@@ -1,0 +1,452 @@
+"""The seed paper's simulation study (Tables 4 and 5), as a Monte Carlo, and beyond it.
+
+One *trial* of a *set-up*: simulate captures of the real robot (``calib.simulate``), identify
+the nominal model's free parameters from them (``calib.identify``), then score
+
+- calibration accuracy (Table 4): residual norm at the captures, identified model and
+  stations against the measurements;
+- validation accuracy (Table 5): distance between the identified and the real robot's tool
+  point at 30 configurations across the workspace (the same 30 for every set-up of a trial).
+
+A study repeats trials with independent seeds and reports mean and spread over trials. The
+paper's choices that it leaves open have defaults here (:class:`StudySettings`) and are
+listed by :func:`open_choices`; :func:`sensitivity` shows how the results move with them.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib.identify import identify
+from calib.kinematics import forward_points
+from calib.problem import CalibrationProblem
+from calib.robot_model import RobotModel, ha06_nominal, ha06_real
+from calib.simulate import (
+    DEFAULT_STATION_XYZ_MM,
+    HA06_REFERENCE_DEG,
+    LASER_TRACKER,
+    SIGMA_SENSOR_MM,
+    SIGMA_SINGLE_POINT_EYE_MM,
+    SINGLE_POINT,
+    SMALL_DISPLACEMENT,
+    CellData,
+    laser_tracker_data,
+    place_plate,
+    place_station,
+    place_tracker,
+    single_point_data,
+    small_displacement_data,
+    workspace_configurations,
+)
+
+#: Where extra stations stand (beyond the paper), as the real robot's tool point at a seed
+#: configuration (deg): spread around the HA06, front, both sides, low and high.
+STATION_SITES_DEG: tuple[tuple[float, ...], ...] = (
+    HA06_REFERENCE_DEG,
+    (40.0, 45.0, -10.0, 0.0, 50.0, 0.0),
+    (-40.0, 75.0, -45.0, 0.0, 40.0, 0.0),
+    (80.0, 55.0, -35.0, 0.0, 45.0, 0.0),
+    (20.0, 90.0, -70.0, 0.0, 30.0, 0.0),
+    (-80.0, 55.0, -20.0, 0.0, 45.0, 0.0),
+)
+
+#: Seat positions on a fixture plate (plate frame, mm): K seats use the first K. The plate is
+#: a 800 x 600 mm steel plate on the table in front of the robot, seats CMM-measured.
+PLATE_SEATS_MM: tuple[tuple[float, float, float], ...] = (
+    (0.0, 0.0, 0.0),
+    (0.0, 600.0, 0.0),
+    (-400.0, 300.0, 0.0),
+    (-400.0, 0.0, 0.0),
+    (-400.0, 600.0, 0.0),
+    (0.0, 300.0, 0.0),
+)
+PLATE_XYZ_MM = (1250.0, -500.0, 150.0)
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One row of Tables 4/5 with the paper's figures (mm)."""
+
+    label: str
+    mode: str
+    sigma_mm: float
+    table4_mean_mm: float
+    table4_max_mm: float
+    table5_mean_mm: float
+    table5_max_mm: float
+
+
+_SP, _SD, _LT = SINGLE_POINT, SMALL_DISPLACEMENT, LASER_TRACKER
+#: Tables 4 (calibration points) and 5 (30 validation points): mean and max error, mm.
+PAPER_ROWS: tuple[PaperRow, ...] = (
+    PaperRow("single point", _SP, SIGMA_SINGLE_POINT_EYE_MM, 0.2075, 0.3718, 0.4615, 0.9016),
+    PaperRow("single point", _SP, SIGMA_SENSOR_MM, 0.0491, 0.0902, 0.2878, 0.4507),
+    PaperRow("small displacement", _SD, SIGMA_SENSOR_MM, 0.0505, 0.0858, 0.2782, 0.5072),
+    PaperRow("laser tracker", _LT, SIGMA_SENSOR_MM, 0.0254, 0.0430, 0.1658, 0.3065),
+)
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """The choices the paper leaves open, with this study's defaults.
+
+    - ``n_poses``: captures per calibration (the paper does not say; 50).
+    - ``orientation_range_deg``: how far the tool is turned about the ball around a fixture
+      (rotation vectors uniform in a ball of this radius; the paper's Figs. 5-6 show a few
+      tens of degrees; 30).
+    - ``station_xyz_mm``: where the fixture / sensor stands in the robot base frame (in front
+      of the robot at mid reach); its axes are the base frame's.
+    - ``margin_mm``: ball centres stay this far inside the 5 mm cube's walls.
+    - ``n_validation``: arbitrary validation configurations (the paper's 30).
+    - ``floor_z_mm``, ``min_radius_mm``: what "across the workspace" excludes (under the
+      table, inside the robot's body), for laser-tracker and validation configurations,
+      joints uniform within the model's limits.
+    - ``identification``: keyword arguments for ``calib.identify.identify``.
+    """
+
+    n_poses: int = 50
+    n_trials: int = 20
+    n_validation: int = 30
+    orientation_range_deg: float = 30.0
+    station_xyz_mm: tuple[float, float, float] = DEFAULT_STATION_XYZ_MM
+    margin_mm: float = 0.5
+    floor_z_mm: float = -300.0
+    min_radius_mm: float = 400.0
+    seed: int = 0
+    identification: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Setup:
+    """One calibration set-up: the measuring device and how it is used.
+
+    ``n_stations`` stations at ``STATION_SITES_DEG`` (first one at ``station_xyz_mm``), or a
+    plate with ``plate_seats`` seats; ``station_known`` False logs each station (or the
+    tracker, or the plate) as a guess off by up to ``guess_error_mm``/``guess_error_deg`` and
+    identifies it (position, plus rotation when ``identify_rotation``; plates always
+    position and rotation). ``planned``: poses from ``calib.planning`` instead of random.
+    """
+
+    label: str
+    mode: str
+    sigma_mm: float
+    n_poses: int | None = None  # None: the settings' n_poses
+    n_stations: int = 1
+    plate_seats: int = 0
+    station_known: bool = True
+    identify_rotation: bool = False
+    guess_error_mm: float = 5.0
+    guess_error_deg: float = 1.0
+    planned: bool = False
+
+    def describe(self) -> str:
+        where = (
+            f"plate with {self.plate_seats} seats"
+            if self.plate_seats
+            else f"{self.n_stations} station{'s' if self.n_stations > 1 else ''}"
+        )
+        pose = "known" if self.station_known else "identified"
+        return f"{self.label}: {where} ({pose}), sigma {self.sigma_mm:.3f} mm"
+
+
+@dataclass(frozen=True)
+class TrialFigures:
+    """Accuracy of one trial, mm: at the captures (Table 4) and at validation (Table 5)."""
+
+    cal_mean_mm: float
+    cal_max_mm: float
+    val_mean_mm: float
+    val_max_mm: float
+    val_errors_mm: tuple[float, ...]
+    n_removed: int  # unknowns the data could not identify (left at their start values)
+
+
+FIGURES = ("cal_mean_mm", "cal_max_mm", "val_mean_mm", "val_max_mm")
+
+
+@dataclass
+class SetupResult:
+    """All trials of one set-up, with mean and spread (sample std) over trials."""
+
+    setup: Setup
+    trials: list[TrialFigures]
+    paper: PaperRow | None = None
+
+    def mean(self, figure: str) -> float:
+        return float(np.mean([getattr(t, figure) for t in self.trials]))
+
+    def std(self, figure: str) -> float:
+        values = [getattr(t, figure) for t in self.trials]
+        return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+    def summary(self) -> dict:
+        out = {f: {"mean": self.mean(f), "std": self.std(f)} for f in FIGURES}
+        out["n_trials"] = len(self.trials)
+        return out
+
+    def as_dict(self) -> dict:
+        return {
+            "setup": asdict(self.setup),
+            "summary": self.summary(),
+            "paper": None if self.paper is None else asdict(self.paper),
+            "trials": [asdict(t) for t in self.trials],
+        }
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The robots of the study: the nominal model calibrated, the real one simulated."""
+
+    nominal: RobotModel
+    real: RobotModel
+
+    @classmethod
+    def ha06(cls) -> Cell:
+        return cls(ha06_nominal(), ha06_real())
+
+
+def _trial_rng(settings: StudySettings, trial: int, stream: int) -> np.random.Generator:
+    # Independent streams per (trial, purpose): every set-up of a trial shares validation
+    # poses (common random numbers make set-ups comparable with few trials).
+    return np.random.default_rng([settings.seed, trial, stream])
+
+
+def validation_configurations(cell: Cell, settings: StudySettings, trial: int) -> np.ndarray:
+    """``(n_validation, n)`` arbitrary configurations across the workspace for ``trial``."""
+    return workspace_configurations(
+        cell.real,
+        settings.n_validation,
+        rng=_trial_rng(settings, trial, 0),
+        floor_z_mm=settings.floor_z_mm,
+        min_radius_mm=settings.min_radius_mm,
+    )
+
+
+def _stations(cell: Cell, setup: Setup, settings: StudySettings, rng) -> tuple[list, dict]:
+    guess = {
+        "known": setup.station_known,
+        "guess_error_mm": setup.guess_error_mm,
+        "guess_error_deg": setup.guess_error_deg,
+        "rng": rng,
+    }
+    if setup.mode == LASER_TRACKER:
+        return [place_tracker("T", **guess)], {}
+    if setup.plate_seats:
+        if not 1 <= setup.plate_seats <= len(PLATE_SEATS_MM):
+            raise CalibError(f"plate_seats must be 1..{len(PLATE_SEATS_MM)}")
+        plate, stations = place_plate(
+            cell.real, "P1", PLATE_XYZ_MM, PLATE_SEATS_MM[: setup.plate_seats], **guess
+        )
+        return stations, {plate.id: plate}
+    if not 1 <= setup.n_stations <= len(STATION_SITES_DEG):
+        raise CalibError(f"n_stations must be 1..{len(STATION_SITES_DEG)}")
+    stations = [place_station(cell.real, "S1", settings.station_xyz_mm, **guess)]
+    for k in range(1, setup.n_stations):
+        seed = np.radians(STATION_SITES_DEG[k])
+        site = np.round(forward_points(cell.real, seed[None, :])[0], -1)
+        stations.append(
+            place_station(cell.real, f"S{k + 1}", site, seed_deg=STATION_SITES_DEG[k], **guess)
+        )
+    return stations, {}
+
+
+def simulate_setup(cell: Cell, setup: Setup, settings: StudySettings, trial: int) -> CellData:
+    """The captures of ``setup`` in ``trial`` (seeded by settings.seed, trial)."""
+    rng = _trial_rng(settings, trial, 1)
+    n_poses = setup.n_poses or settings.n_poses
+    stations, plates = _stations(cell, setup, settings, rng)
+    if setup.mode == LASER_TRACKER:
+        return laser_tracker_data(
+            cell.real,
+            stations[0],
+            n_poses,
+            sigma_mm=setup.sigma_mm,
+            rng=rng,
+            floor_z_mm=settings.floor_z_mm,
+            min_radius_mm=settings.min_radius_mm,
+        )
+    if setup.mode == SINGLE_POINT:
+        data = single_point_data(
+            cell.real,
+            stations,
+            n_poses,
+            sigma_mm=setup.sigma_mm,
+            orientation_range_deg=settings.orientation_range_deg,
+            rng=rng,
+        )
+    else:
+        targets = None
+        if setup.planned:
+            targets = _planned_targets(cell, stations, n_poses, settings, rng)
+        data = small_displacement_data(
+            cell.real,
+            stations,
+            n_poses,
+            sigma_mm=setup.sigma_mm,
+            orientation_range_deg=settings.orientation_range_deg,
+            rng=rng,
+            margin_mm=settings.margin_mm,
+            targets_station_mm=targets,
+        )
+    return replace(data, plates=plates)
+
+
+def _planned_targets(cell, stations, n_poses, settings, rng):
+    raise CalibError("planned poses need calib.planning")
+
+
+def calibration_problem(cell: Cell, data: CellData, setup: Setup) -> CalibrationProblem:
+    """The identification problem a user would build from ``data``: nominal model, logged
+    stations (guesses where unknown)."""
+    return CalibrationProblem(
+        model=cell.nominal,
+        q_rad=data.q_rad,
+        xyz_mm=data.xyz_mm,
+        station_ids=list(data.station_ids),
+        stations=data.logged_stations(),
+        plates=data.logged_plates(),
+        mode=data.mode,
+        identify_rotation=setup.identify_rotation,
+    )
+
+
+def run_trial(
+    cell: Cell, setup: Setup, settings: StudySettings, trial: int, q_validation: np.ndarray
+) -> TrialFigures:
+    """Simulate, identify and score one trial of ``setup``."""
+    data = simulate_setup(cell, setup, settings, trial)
+    result = identify(calibration_problem(cell, data, setup), **settings.identification)
+    cal = np.linalg.norm(result.residuals_after_mm, axis=1)
+    val = np.linalg.norm(
+        forward_points(result.model, q_validation) - forward_points(cell.real, q_validation), axis=1
+    )
+    return TrialFigures(
+        cal_mean_mm=float(cal.mean()),
+        cal_max_mm=float(cal.max()),
+        val_mean_mm=float(val.mean()),
+        val_max_mm=float(val.max()),
+        val_errors_mm=tuple(float(v) for v in val),
+        n_removed=len(result.identifiability.removed),
+    )
+
+
+def run_setups(
+    setups: Sequence[Setup],
+    settings: StudySettings,
+    *,
+    cell: Cell | None = None,
+    paper_rows: Sequence[PaperRow | None] | None = None,
+    on_trial: Callable[[Setup, int], None] | None = None,
+) -> list[SetupResult]:
+    """Every trial of every set-up; ``on_trial(setup, trial)`` after each (progress bars)."""
+    cell = cell or Cell.ha06()
+    if settings.n_trials < 1:
+        raise CalibError(f"n_trials must be at least 1, got {settings.n_trials}")
+    results = [
+        SetupResult(s, [], None if paper_rows is None else paper_rows[i])
+        for i, s in enumerate(setups)
+    ]
+    for trial in range(settings.n_trials):
+        q_validation = validation_configurations(cell, settings, trial)
+        for result in results:
+            result.trials.append(run_trial(cell, result.setup, settings, trial, q_validation))
+            if on_trial is not None:
+                on_trial(result.setup, trial)
+    return results
+
+
+def paper_setups() -> list[Setup]:
+    """The four rows of Tables 4/5: stations known (the paper's assumption), random poses."""
+    return [Setup(r.label, r.mode, r.sigma_mm) for r in PAPER_ROWS]
+
+
+def run_paper_study(
+    settings: StudySettings | None = None,
+    *,
+    cell: Cell | None = None,
+    on_trial: Callable[[Setup, int], None] | None = None,
+) -> list[SetupResult]:
+    """Tables 4 and 5 as a Monte Carlo; each result carries the paper's row."""
+    settings = settings or StudySettings()
+    return run_setups(
+        paper_setups(), settings, cell=cell, paper_rows=list(PAPER_ROWS), on_trial=on_trial
+    )
+
+
+def open_choices(settings: StudySettings) -> list[str]:
+    """The choices the paper leaves open and the values used, one sentence each."""
+    return [
+        f"poses per calibration: {settings.n_poses} (the paper gives no number)",
+        f"orientation range about the fixture point: rotation vectors uniform in a "
+        f"{settings.orientation_range_deg:g} deg ball around a reference tool orientation",
+        f"fixture / sensor position: {list(settings.station_xyz_mm)} mm in the base frame, "
+        f"axes parallel to the base's, pose known exactly (the paper's assumption)",
+        f"ball centres: uniform in the 5 mm cube, {settings.margin_mm:g} mm clear of the walls",
+        "joint limits: those of calib/data/ha06_nominal.toml (the paper gives none)",
+        f"workspace (laser tracker, validation): joints uniform within the limits, tool point "
+        f"above z = {settings.floor_z_mm:g} mm and {settings.min_radius_mm:g} mm off the "
+        f"joint-1 axis",
+        "identified: the model file's free link parameters (20: base and tool held, as in the "
+        "paper); unidentifiable directions are removed and left at nominal",
+        "joint readings exact; noise iid Gaussian per axis (Table 3)",
+        "real robot: Table 2 with row 6 d read as 0.101 m (see calib/data/ha06_real.toml)",
+    ]
+
+
+def save_json(path: str | Path, payload: dict) -> Path:
+    path = Path(path)
+    path.write_text(json.dumps(payload, indent=1), encoding="utf-8")
+    return path
+
+
+def paper_payload(results: Sequence[SetupResult], settings: StudySettings) -> dict:
+    return {
+        "study": "seed paper Tables 4 and 5 (Nguyen & Kang, ICROS 2014)",
+        "settings": asdict(settings),
+        "open_choices": open_choices(settings),
+        "rows": [r.as_dict() for r in results],
+    }
+
+
+def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: int = 0) -> Path:
+    """A PNG like the paper's Fig. 8: error at each validation point per set-up (one trial),
+    and mean validation error over trials beside the paper's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_points, ax_bars) = plt.subplots(1, 2, figsize=(12, 4.5), width_ratios=(2, 1))
+    markers = "osd^vx"
+    for i, r in enumerate(results):
+        errors = r.trials[trial].val_errors_mm
+        label = f"{r.setup.label} (sigma {r.setup.sigma_mm:.3f})"
+        ax_points.plot(
+            np.arange(1, len(errors) + 1), errors, marker=markers[i % 6], ms=4, label=label
+        )
+    ax_points.set_xlabel("validation point")
+    ax_points.set_ylabel("position error [mm]")
+    ax_points.set_title(f"Robot accuracy at {len(errors)} validation points (trial {trial + 1})")
+    ax_points.grid(alpha=0.3)
+    ax_points.legend(fontsize=8)
+    x = np.arange(len(results))
+    means = [r.mean("val_mean_mm") for r in results]
+    spreads = [r.std("val_mean_mm") for r in results]
+    ax_bars.bar(x - 0.2, means, 0.4, yerr=spreads, capsize=3, label="this study (mean, std)")
+    paper = [np.nan if r.paper is None else r.paper.table5_mean_mm for r in results]
+    ax_bars.bar(x + 0.2, paper, 0.4, label="paper Table 5")
+    ax_bars.set_xticks(x, [f"{r.setup.label}\n{r.setup.sigma_mm:.3f}" for r in results], fontsize=7)
+    ax_bars.set_ylabel("mean validation error [mm]")
+    ax_bars.set_title(f"over {len(results[0].trials)} trials")
+    ax_bars.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
