@@ -43,3 +43,18 @@ def skewed_sensor() -> SensorModel:
         offset_counts=(120.0, -340.0, 55.0),
         cross_axis=((1.0, 0.02, -0.01), (0.015, 0.998, 0.03), (-0.02, 0.01, 1.0)),
     )
+
+
+def _read_samples(source, n: int, *, limit_s: float = 5.0) -> list:
+    """At least n samples from a source, failing after limit_s (a test never hangs)."""
+    out: list = []
+    deadline = time.monotonic() + limit_s
+    while len(out) < n and time.monotonic() < deadline:
+        out += source.read(0.2)
+    assert len(out) >= n, f"only {len(out)} of {n} samples arrived"
+    return out
+
+
+@pytest.fixture
+def read_samples():
+    return _read_samples

@@ -1,0 +1,140 @@
+"""Simulator -> python-can virtual bus -> CAN driver -> samples; error frames, bus-off, logs."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from drivers.errors import DeviceLost
+from drivers.raw_record import open_raw_recorder
+from drivers.sensor_model import SensorModel
+from drivers.sim import SimulatedAdc, SimulatedCanDevice
+from drivers.source import open_can_source
+
+OTHER_DBC = Path(__file__).parent / "data" / "other_adc.dbc"
+OTHER_SIGNALS = {"ch0": "ai_x", "ch1": "ai_y", "ch2": "ai_z", "seq": "counter", "status": "flags"}
+TRUE_XYZ = (-0.8, 0.3, 2.1)
+
+
+class TestVirtualBus:
+    """The CAN path on python-can's in-process ``virtual`` interface."""
+
+    interface = "virtual"
+    channel = "lvdt-test"
+
+    def test_xyz_recovered_within_the_simulated_noise(self, skewed_sensor, read_samples):
+        noise = 0.004
+        adc = SimulatedAdc(skewed_sensor, position=lambda t: TRUE_XYZ, noise_mm=noise, seed=5)
+        with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel):
+            with open_can_source(
+                interface=self.interface, channel=self.channel, sensor=skewed_sensor
+            ) as src:
+                samples = read_samples(src, 200)
+        xyz = np.array([s.xyz_mm for s in samples])
+        assert np.all(np.abs(xyz.mean(axis=0) - TRUE_XYZ) < 5 * noise / np.sqrt(len(xyz)))
+        assert np.allclose(xyz.std(axis=0), noise, rtol=0.25)
+        assert all(s.usable and s.device_time_us is None for s in samples)
+        seqs = [s.seq for s in samples]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+        # Host times follow the message timestamps and never run backwards.
+        stamps = [s.host_monotonic_ns for s in samples]
+        assert stamps == sorted(stamps)
+        assert abs(samples[-1].wall_time - time.time()) < 5.0
+
+    def test_other_dbc_with_big_endian_scaled_signals(self, read_samples):
+        sensor = SensorModel(
+            serial="AI",
+            gain_mm_per_count=(2.5 / 131072,) * 3,
+            offset_counts=(-100.0, -100.0, -100.0),
+            cross_axis=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+        )
+        adc = SimulatedAdc(sensor, position=lambda t: TRUE_XYZ, full_scale_counts=131000)
+        kw = {"dbc": OTHER_DBC, "message": "AI_PDO", "signals": OTHER_SIGNALS}
+        with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel, **kw):
+            with open_can_source(
+                interface=self.interface, channel=self.channel, sensor=sensor, **kw
+            ) as src:
+                samples = read_samples(src, 40)
+        # Counts travel as 4*raw - 100: the xyz comes back within one raw step (4 counts).
+        assert samples[-1].xyz_mm == pytest.approx(TRUE_XYZ, abs=4 * 2.5 / 131072)
+        assert src.health.seq_gaps == 0  # the 4-bit counter wrapped several times
+
+    def test_error_frames_counted_and_bus_off_raises(self, read_samples):
+        adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.0, 0.0, 0.0))
+        with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel):
+            with open_can_source(interface=self.interface, channel=self.channel) as src:
+                read_samples(src, 5)
+                adc.inject("error_frame", count=3)
+                adc.inject("garbage", n_bytes=4)
+                read_samples(src, 10)
+                assert src.health.can_error_frames == 3
+                assert src.health.malformed == 1
+                adc.inject("bus_off")
+                with pytest.raises(DeviceLost) as lost:
+                    read_samples(src, 10_000, limit_s=3.0)
+                assert lost.value.reason == "bus_off"
+                assert src.health.bus_off == 1 and src.health.disconnects == 1
+
+    def test_shared_bus_is_left_open_and_other_ids_ignored(self, read_samples):
+        bus = can.Bus(interface=self.interface, channel=self.channel)
+        talker = can.Bus(interface=self.interface, channel=self.channel)
+        try:
+            src = open_can_source(bus=bus)
+            talker.send(can.Message(arbitration_id=0x700, data=b"\x05"))
+            talker.send(
+                can.Message(
+                    arbitration_id=0x181,
+                    is_extended_id=False,
+                    data=bytes.fromhex("0040000000c00700"),
+                )
+            )
+            samples = read_samples(src, 1)
+            src.close()
+            assert samples[0].xyz_mm == (1.25, 0.0, -1.25) and samples[0].seq == 7
+            assert src.health.ignored_messages == 1
+            bus.send(can.Message(arbitration_id=0x1))  # still open: the caller owns it
+        finally:
+            bus.shutdown()
+            talker.shutdown()
+
+    def test_closed_bus_raises_device_lost(self):
+        bus = can.Bus(interface=self.interface, channel=self.channel)
+        src = open_can_source(bus=bus)
+        bus.shutdown()
+        with pytest.raises(DeviceLost) as lost:
+            src.read(0.1)
+        assert lost.value.reason == "closed"
+
+    def test_read_timeout_returns_empty(self):
+        with open_can_source(interface=self.interface, channel=self.channel) as src:
+            cpu = time.process_time()
+            assert src.read(0.3) == []
+            assert time.process_time() - cpu < 0.1
+
+    @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+    def test_raw_recording_replays_through_can_logreader(self, tmp_path, suffix, read_samples):
+        from drivers.codecs.dbc import DbcCodec
+
+        adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.5, 0.5, 0.5))
+        path = tmp_path / f"capture{suffix}"
+        with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel):
+            with open_can_source(interface=self.interface, channel=self.channel) as src:
+                recorder = open_raw_recorder(path, kind="can")
+                src.raw_recorder = recorder
+                adc.inject("error_frame")
+                samples = read_samples(src, 20)
+                recorder.close()
+        codec = DbcCodec()
+        frames = [f for msg in can.LogReader(path) if (f := codec.decode(msg)) is not None]
+        assert [f.counts for f in frames][: len(samples)] == [s.counts for s in samples]
+        assert codec.health.can_error_frames == 1
+
+
+def test_unknown_interface_fails_to_open():
+    with pytest.raises(DeviceLost) as err:
+        open_can_source(interface="no-such-interface", channel="x")
+    assert err.value.reason == "open_failed"
