@@ -93,7 +93,7 @@ def test_constructing_an_inconsistent_plan_is_refused():
 # (text to replace, replacement, line the error must name, words it must contain).
 # In the written JSON, line 12 holds pose 1, line 13 pose 2, line 14 pose 3.
 JSON_CASES = [
-    ('[20.0, 20.1', '[20.0, "20.1"', 14, "poses[2].joints_deg[1]"),
+    ("[20.0, 20.1", '[20.0, "20.1"', 14, "poses[2].joints_deg[1]"),
     ('"pose": 2,', '"pose": 0,', 13, "poses[1].pose"),
     ('"pose": 3,', '"pose": 1,', 14, "appears twice"),
     ("[20.0, 20.1, ", "[", 14, "(pose 3) has 4 joints, the first pose has 6"),
