@@ -81,6 +81,8 @@ def evaluate_window(entries: list[Entry], rules: CaptureSettings) -> Verdict:
         problems.append(f"{bad} faulted or out-of-range samples in the window")
         flags.append("unsettled")
     if len(usable) < rules.min_samples:
+        if fatal and not usable:
+            return Verdict(None, problems, flags, True)
         problems.append(
             f"only {len(usable)} usable samples in the window (need {rules.min_samples})"
         )

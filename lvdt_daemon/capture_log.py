@@ -330,6 +330,8 @@ class CaptureLogWriter:
 
     def event(self, **fields: Any) -> Event:
         """Write ``{"kind": "event", "time": ..., **fields}`` (``event=`` names what happened)."""
+        if "kind" in fields:
+            raise CaptureLogError(f"{self.path}: an event cannot set 'kind'")
         ev = Event(**fields)
         self._write(_dump(ev))
         return ev

@@ -413,7 +413,11 @@ class Daemon:
             st = {k: Station(**v.model_dump()) for k, v in stations.items()}
             session = self.sessions.open(name, mode=mode, stations=st, robot=robot)
             if raw:
-                self._start_raw_recording(session)
+                try:
+                    self._start_raw_recording(session)
+                except BaseException:
+                    self.sessions.close(reason="raw recording could not start")
+                    raise
             return session.describe()
 
     def _start_raw_recording(self, session) -> None:
@@ -423,7 +427,7 @@ class Daemon:
         path = Path(session.path).with_suffix(suffix)
         session.raw_path = path
         self.acquisition.raw_recorder = open_raw_recorder(path, kind=self.raw_kind)
-        session.writer.event(event="raw_recording", path=str(path), kind=self.raw_kind)
+        session.writer.event(event="raw_recording", path=str(path), transport=self.raw_kind)
 
     def _stop_raw_recording(self) -> None:
         recorder = self.acquisition.raw_recorder if self.acquisition else None

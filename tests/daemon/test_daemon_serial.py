@@ -1,0 +1,226 @@
+"""The daemon against a simulated ADC on a real pty, driven through the real Unix socket."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from drivers.codecs.binary import BinaryDecoder
+from drivers.sim import SimulatedPtyDevice
+from lvdt_daemon.capture_log import read_capture_log
+from lvdt_daemon.cli.app import app
+from lvdt_daemon.client import Client, ClientError
+from tests.daemon.conftest import (
+    BALL_MM,
+    JOINTS,
+    log_lines,
+    make_adc,
+    running_daemon,
+    settings_for,
+    wait_connected,
+    wait_until,
+)
+
+runner = CliRunner()
+
+
+def cli(*args: str):
+    return runner.invoke(app, list(args))
+
+
+@pytest.mark.parametrize("protocol", ["binary", "ascii"])
+def test_lvdtctl_capture_records_the_simulated_ball_and_the_sent_joints(short_dir, protocol):
+    adc = make_adc()
+    with SimulatedPtyDevice(adc, protocol=protocol) as device:
+        settings = settings_for(short_dir, port=device.path, protocol=protocol)
+        with running_daemon(settings) as daemon, Client(settings.daemon.socket) as client:
+            wait_connected(client)
+            sock = str(settings.daemon.socket)
+            result = cli("capture", "--socket", sock, "--joints", ",".join(map(str, JOINTS)),
+                         "--station", "S1", "--tag", "first")
+            assert result.exit_code == 0, result.output
+            printed = json.loads(result.output)
+            status = cli("status", "--socket", sock)
+            assert status.exit_code == 0 and "connected" in status.output
+            log_path = daemon.sessions.current.path
+    log = read_capture_log(log_path)  # the daemon closed it cleanly on stop
+    assert log.header.sensor.serial == "SIM-1" and log.header.sensor.file_sha256
+    (cap,) = log.captures
+    assert cap.model_dump(exclude_none=True) == printed
+    assert cap.joints_deg == JOINTS and cap.station == "S1" and cap.tag == "first"
+    assert cap.flags == []
+    # Mean of ~100 samples with 1 um noise, plus 76 nm count quantisation.
+    np.testing.assert_allclose(cap.xyz_mm, BALL_MM, atol=0.001)
+    assert all(s < 0.003 for s in cap.std_mm)
+    assert cap.n >= 50 and cap.seq[1] > cap.seq[0]
+    assert any(e.event == "session_closed" for e in log.events)
+
+
+def _watch_in_thread(client: Client, messages: list, stop: threading.Event):
+    def run():
+        stream = client.watch(20)
+        try:
+            for msg in stream:
+                messages.append(msg)
+                if stop.is_set():
+                    break
+        except ClientError as exc:  # pragma: no cover - reported by the assertion below
+            messages.append({"class": "client_error", "error": str(exc)})
+        finally:
+            stream.close()
+
+    t = threading.Thread(target=run, name="test-watcher")
+    t.start()
+    return t
+
+
+def test_unplug_and_replug_while_watching(pty_daemon):
+    daemon, client, adc, device = pty_daemon
+    messages: list[dict] = []
+    stop = threading.Event()
+    watcher = _watch_in_thread(client, messages, stop)
+    try:
+        first = client.capture(JOINTS, tag="before")
+        for cycle in range(3):
+            device.unplug()
+            wait_until(lambda: client.status()["state"] == "disconnected", what="disconnect")
+            lines_before = log_lines(daemon)
+            with pytest.raises(ClientError, match="sensor disconnected"):
+                client.capture(JOINTS, tag=f"outage-{cycle}")
+            assert log_lines(daemon) == lines_before, "a rejected capture wrote a line"
+            # The daemon keeps serving clients while the device is away.
+            assert client.status()["state"] == "disconnected"
+            device.replug()
+            wait_connected(client)
+            record = client.capture(JOINTS, tag=f"after-{cycle}")
+            np.testing.assert_allclose(record["xyz_mm"], BALL_MM, atol=0.001)
+    finally:
+        stop.set()
+        watcher.join(timeout=10)
+    states = [m["state"] for m in messages if m.get("class") == "device"]
+    assert states.count("disconnected") >= 3 and states.count("connected") >= 3
+    assert not any(m.get("class") == "client_error" for m in messages)
+    assert any(m.get("class") == "sample" for m in messages)
+    st = client.status()
+    assert st["disconnects"] == 3 and st["connects"] == 4
+    log = read_capture_log(daemon.sessions.current.path)
+    assert [c.tag for c in log.captures] == ["before", "after-0", "after-1", "after-2"]
+    assert log.captures[0].id == first["id"]
+    events = [e.event for e in log.events]
+    assert events.count("disconnected") == 3 and events.count("connected") == 3
+
+
+def test_faulted_and_out_of_range_sensor_are_rejected_even_when_forced(pty_daemon):
+    daemon, client, adc, _ = pty_daemon
+    client.capture(JOINTS)  # opens the session so we can watch its file
+    lines = log_lines(daemon)
+    adc.inject("excitation_fault")
+    wait_until(lambda: client.poll()["sample"]["status"] & 0x10, what="the fault")
+    for force in (False, True):
+        with pytest.raises(ClientError, match="excitation fault"):
+            client.capture(JOINTS, force=force, timeout_s=0.3)
+    adc.inject("clear")
+    adc.set_position([2.4, 0.0, 0.0])  # beyond the sensor file's 2.25 mm range
+    wait_until(lambda: not client.poll()["sample"]["usable"], what="out of range")
+    with pytest.raises(ClientError, match="out of the measuring range on axis x"):
+        client.capture(JOINTS, force=True, timeout_s=0.3)
+    assert log_lines(daemon) == lines
+    assert client.status()["captures"]["rejected"] == 3
+
+
+def test_unsettled_ball_is_rejected_or_recorded_flagged_when_forced(short_dir):
+    # A ball oscillating 0.2 mm never settles.
+    adc = make_adc(position=lambda t: (0.2 * np.sin(20 * t), 0.0, 0.0))
+    with SimulatedPtyDevice(adc) as device:
+        settings = settings_for(short_dir, port=device.path)
+        with running_daemon(settings) as daemon, Client(settings.daemon.socket) as client:
+            wait_connected(client)
+            with pytest.raises(ClientError, match=r"not settled: spread x=.* exceeds 0.01 mm"):
+                client.capture(JOINTS, timeout_s=0.4)
+            assert daemon.sessions.current is None
+            record = client.capture(JOINTS, force=True, tag="forced")
+            assert record["flags"] == ["unsettled"]
+            log = read_capture_log(daemon.sessions.current.path)
+    assert [c.flags for c in log.captures] == [["unsettled"]]
+    assert log.clean_captures() == []
+
+
+def test_wrong_joint_count_and_missing_joints_are_rejected(pty_daemon):
+    daemon, client, _, _ = pty_daemon
+    with pytest.raises(ClientError, match="joints_deg has 5 values; the robot has 6"):
+        client.capture(JOINTS[:5])
+    with pytest.raises(ClientError, match="joints_deg is required"):
+        client.capture(None)
+    assert daemon.sessions.current is None  # nothing opened, nothing written
+
+
+def test_single_point_session_needs_no_sensor(pty_daemon):
+    daemon, client, _, device = pty_daemon
+    client.session_open("fixture-1", mode="single_point",
+                        stations={"F1": {"xyz_mm": [900.0, 100.0, 20.0]}})
+    device.unplug()
+    wait_until(lambda: client.status()["state"] == "disconnected", what="disconnect")
+    record = client.capture(JOINTS, tag="tip on fixture")
+    assert record["xyz_mm"] == [0.0, 0.0, 0.0] and record["station"] == "F1"
+    assert record["n"] == 0
+    info = client.session_close()
+    log = read_capture_log(info["path"])
+    assert log.header.mode == "single_point" and len(log.captures) == 1
+    assert log.stations["F1"].xyz_mm == [900.0, 100.0, 20.0]
+
+
+def test_session_commands_through_lvdtctl(pty_daemon, tmp_path):
+    daemon, client, _, _ = pty_daemon
+    sock = str(daemon.settings.daemon.socket)
+    r = cli("session", "open", "cell-a", "--socket", sock, "--station", "S1",
+            "--xyz", "1210,0,310", "--rpy", "0,0,90", "--raw")
+    assert r.exit_code == 0, r.output
+    assert "opened session cell-a" in r.output
+    assert cli("session", "station", "S2", "--socket", sock, "--xyz", "900,300,310",
+               "--known").exit_code == 0
+    assert cli("session", "note", "probe re-seated", "--socket", sock).exit_code == 0
+    joints = ",".join(map(str, JOINTS))
+    r = cli("capture", "--socket", sock, "--joints", joints)
+    assert r.exit_code == 1 and "name the station" in r.output
+    r = cli("capture", "--socket", sock, "--joints", joints, "--station", "S9")
+    assert r.exit_code == 1 and "unknown station 'S9'" in r.output
+    for station in ("S1", "S2"):
+        assert cli("capture", "--socket", sock, "--joints", joints, "--station",
+                   station).exit_code == 0
+    r = cli("session", "open", "other", "--socket", sock)
+    assert r.exit_code == 1 and "'cell-a' is open" in r.output
+    r = cli("session", "list", "--socket", sock)
+    assert "* cell-a: small_displacement, 2 captures" in r.output
+    r = cli("session", "close", "--socket", sock)
+    assert r.exit_code == 0 and "2 captures" in r.output
+    r = cli("session", "list", "--socket", sock, "--json")
+    (entry,) = json.loads(r.output)
+    assert entry["closed"] and not entry["open"] and entry["stations"] == ["S1", "S2"]
+    log = read_capture_log(entry["path"])
+    assert log.stations["S1"].rpy_deg == [0, 0, 90] and log.stations["S2"].known
+    assert log.notes[0].text == "probe re-seated"
+    # The raw recording replays through the binary codec: every captured seq is in it.
+    raw = (daemon.settings.daemon.log_dir / "cell-a.raw").read_bytes()
+    seqs = {f.seq for f in BinaryDecoder().feed(raw)}
+    assert all(c.seq[0] in seqs and c.seq[1] in seqs for c in log.captures)
+    # export the session to CSV and back
+    out = tmp_path / "cell-a.csv"
+    r = cli("export", entry["path"], "-o", str(out))
+    assert r.exit_code == 0 and "wrote 2 captures" in r.output
+    r = cli("import", str(out), "-o", str(tmp_path / "t.jsonl"), "--robot", "HA06")
+    assert r.exit_code == 0 and "wrote 2 captures (laser_tracker)" in r.output
+
+
+def test_client_errors_are_one_line_without_traceback(short_dir):
+    sock = str(short_dir / "nobody.sock")
+    r = cli("status", "--socket", sock)
+    assert r.exit_code == 1
+    assert r.output.strip() == (
+        f"error: no daemon socket at {sock} (is lvdtd running? start it with 'lvdtctl daemon')"
+    )
+    r = cli("capture", "--socket", sock, "--joints", "1,x")
+    assert r.exit_code != 0 and "Traceback" not in r.output
