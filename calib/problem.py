@@ -50,6 +50,7 @@ class CalibrationProblem:
       None uses the model file's ``free`` lists.
     - ``capture_ids`` / ``sources``: per capture, the log's id and ``"file:line"``, so reports
       and errors can point at captures (defaults: 0..m-1 and None).
+    - ``warnings``: what loading noticed but did not stop for (skipped flagged captures, ...).
     """
 
     model: RobotModel
@@ -63,6 +64,7 @@ class CalibrationProblem:
     identify_rotation: bool = False
     capture_ids: Sequence[int] | None = None
     sources: Sequence[str] | None = None
+    warnings: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         q = np.atleast_2d(np.asarray(self.q_rad, dtype=float))
@@ -136,6 +138,7 @@ class CalibrationProblem:
             sources=None
             if self.sources is None
             else [s for s, k in zip(self.sources, keep, strict=True) if k],
+            warnings=list(self.warnings),
         )
 
 

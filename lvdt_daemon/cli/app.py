@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "lvdt_daemon.cli.cell_cmds",
     "lvdt_daemon.cli.daemon_cmds",
     "lvdt_daemon.cli.capture_cmds",
+    "lvdt_daemon.cli.calib_cmds",
 )
 
 

@@ -1,0 +1,157 @@
+"""Capture logs -> ``CalibrationProblem``, through the daemon's reader (the format's owner).
+
+Several logs of one calibration share the robot parameters and their station and plate ids.
+Every error names the file and, where there is one, the line.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from calib.errors import CalibError
+from calib.problem import CalibrationProblem, Unknowns
+from calib.robot_model import RobotModel
+from calib.stations import PlatePose, StationPose
+
+
+def _capture_lines(path: Path) -> dict[int, int]:
+    """Capture id -> 1-based line number (the reader keeps records, not their lines)."""
+    lines: dict[int, int] = {}
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for lineno, line in enumerate(f, start=1):
+            if '"capture"' not in line:
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(obj, dict) and obj.get("kind") == "capture" and "id" in obj:
+                lines.setdefault(obj["id"], lineno)
+    return lines
+
+
+def _station_pose(st) -> StationPose:
+    return StationPose(
+        xyz_mm=tuple(st.xyz_mm),
+        rpy_deg=tuple(st.rpy_deg),
+        known=bool(st.known),
+        plate=st.plate,
+        seat_mm=None if st.seat_mm is None else tuple(st.seat_mm),
+    )
+
+
+def _merge(kind: str, into: dict, origin: dict, sid: str, pose, path: Path) -> None:
+    """Add a station/plate definition; the same id in two logs must mean the same thing."""
+    if sid in into and into[sid] != pose:
+        raise CalibError(
+            f"{path}: {kind} {sid!r} differs from its definition in {origin[sid]} "
+            "(logs of one calibration must share station and plate definitions)"
+        )
+    into.setdefault(sid, pose)
+    origin.setdefault(sid, path)
+
+
+def problem_from_logs(
+    paths: Sequence[str | Path],
+    model: RobotModel,
+    *,
+    include_flagged: bool = False,
+    free: Sequence[str] | None = None,
+    identify_rotation: bool = False,
+) -> CalibrationProblem:
+    """Read capture logs into one problem for ``model``.
+
+    Flagged captures are skipped (and counted in ``.warnings``) unless ``include_flagged``.
+    Raises ``CalibError`` naming file and line for: a joint count that does not match the
+    robot, logs of different modes or units, conflicting station definitions, a non-finite
+    value, or too few captures for the unknowns; ``CaptureLogError`` for a malformed log;
+    ``OSError`` if a file cannot be read.
+    """
+    from lvdt_daemon.capture_log import read_capture_log
+
+    if not paths:
+        raise CalibError("no capture log given")
+    q_deg: list[list[float]] = []
+    xyz: list[list[float]] = []
+    station_ids: list[str] = []
+    capture_ids: list[int] = []
+    sources: list[str] = []
+    warnings: list[str] = []
+    stations: dict[str, StationPose] = {}
+    plates: dict[str, PlatePose] = {}
+    origin: dict[str, Path] = {}
+    plate_origin: dict[str, Path] = {}
+    first = None
+    for raw_path in paths:
+        path = Path(raw_path)
+        log = read_capture_log(path)
+        warnings.extend(log.warnings)
+        head = log.header
+        units = (head.mode, head.joint_units, head.length_units)
+        if first is None:
+            first = (path, units)
+        elif units != first[1]:
+            raise CalibError(
+                f"{path}:1: mode/joint units/length units {units} differ from {first[0]}'s "
+                f"{first[1]}: calibrate logs of one kind together"
+            )
+        for pid, plate in log.plates.items():
+            pose = PlatePose(xyz_mm=tuple(plate.xyz_mm), rpy_deg=tuple(plate.rpy_deg),
+                             known=bool(plate.known))
+            _merge("plate", plates, plate_origin, pid, pose, path)
+        for sid, st in log.stations.items():
+            _merge("station", stations, origin, sid, _station_pose(st), path)
+        lines = _capture_lines(path)
+        skipped = 0
+        for cap in log.captures:
+            where = f"{path}:{lines.get(cap.id, '?')}"
+            if cap.flags and not include_flagged:
+                skipped += 1
+                continue
+            if len(cap.joints_deg) != model.n_joints:
+                raise CalibError(
+                    f"{where}: capture {cap.id} has {len(cap.joints_deg)} joints but robot "
+                    f"{model.name!r} has {model.n_joints}"
+                )
+            values = [*cap.joints_deg, *cap.xyz_mm]
+            if not np.all(np.isfinite(values)):
+                raise CalibError(f"{where}: capture {cap.id} has a value that is not finite")
+            q_deg.append(list(cap.joints_deg))
+            xyz.append(list(cap.xyz_mm))
+            station_ids.append(cap.station)
+            capture_ids.append(cap.id)
+            sources.append(where)
+        if skipped:
+            warnings.append(
+                f"{path}: skipped {skipped} flagged capture(s) (include them with "
+                "include_flagged / --include-flagged)"
+            )
+    assert first is not None
+    n = model.n_joints
+    problem = CalibrationProblem(
+        model=model,
+        q_rad=np.deg2rad(np.array(q_deg, dtype=float).reshape(-1, n)),
+        xyz_mm=np.array(xyz, dtype=float).reshape(-1, 3),
+        station_ids=station_ids,
+        stations=stations,
+        mode=first[1][0],
+        plates=plates,
+        free=free,
+        identify_rotation=identify_rotation,
+        capture_ids=capture_ids,
+        sources=sources,
+        warnings=warnings,
+    )
+    unknowns = Unknowns(problem)
+    if 3 * problem.n_captures < unknowns.size:
+        names = ", ".join(str(p) for p in paths)
+        raise CalibError(
+            f"{names}: {problem.n_captures} usable capture(s) give {3 * problem.n_captures} "
+            f"equations for {unknowns.size} unknowns ({', '.join(unknowns.names)}); "
+            f"capture at least {-(-unknowns.size // 3)} poses"
+        )
+    return problem

@@ -1,0 +1,237 @@
+"""Calibration report: one JSON with every figure, and PNG plots (matplotlib, Agg canvas).
+
+Plots: the position error per pose before and after calibration (like the seed paper's
+Fig. 8), a histogram of the residuals, and the singular values of the scaled identification
+Jacobian. Figures are drawn on ``matplotlib.figure.Figure`` with the Agg canvas, so no global
+backend is touched.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calib.identify import IdentificationResult, Validation
+
+REPORT_FORMAT = "lvdt-calibration-report"
+REPORT_VERSION = 1
+
+
+def json_ready(value: Any) -> Any:
+    """JSON has no NaN/inf: such figures (e.g. no degrees of freedom left) become null."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [json_ready(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def _norms(res: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(res, axis=1)
+
+
+def report_dict(
+    result: IdentificationResult,
+    *,
+    validation: Validation | None = None,
+    sources: Sequence[str] = (),
+) -> dict[str, Any]:
+    """Every figure of a calibration as plain JSON-ready data (mm, deg)."""
+    prob = result.problem
+    before, after = _norms(result.residuals_before_mm), _norms(result.residuals_after_mm)
+    accuracy: dict[str, Any] = {
+        "calibration": {
+            "before": result.accuracy_before.as_dict(),
+            "after": result.accuracy_after.as_dict(),
+        }
+    }
+    out: dict[str, Any] = {
+        "format": REPORT_FORMAT,
+        "version": REPORT_VERSION,
+        "robot": prob.model.name,
+        "mode": prob.mode,
+        "sources": [str(s) for s in sources],
+        "captures": prob.n_captures,
+        "method": result.method,
+        "loss": result.loss,
+        "convergence": {
+            "converged": result.converged,
+            "iterations": result.iterations,
+            "message": result.message,
+            "cost_history": [float(c) for c in result.cost_history],
+        },
+        "identifiability": result.identifiability.as_dict(),
+        "parameters": [
+            {
+                "name": e.name,
+                "description": e.description,
+                "unit": e.unit,
+                "start": e.start,
+                "value": e.value,
+                "change": e.change,
+                "sigma": e.sigma,
+            }
+            for e in result.estimates
+        ],
+        "stations": {
+            sid: {
+                "xyz_mm": list(st.xyz_mm),
+                "rpy_deg": list(st.rpy_deg),
+                "known": st.known,
+                "plate": st.plate,
+                "seat_mm": None if st.seat_mm is None else list(st.seat_mm),
+            }
+            for sid, st in result.stations.items()
+        },
+        "plates": {
+            pid: {"xyz_mm": list(p.xyz_mm), "rpy_deg": list(p.rpy_deg), "known": p.known}
+            for pid, p in result.plates.items()
+        },
+        "noise_sigma_mm": result.noise_sigma_mm,
+        "outliers": list(result.outliers),
+        "dropped": list(result.dropped),
+        "accuracy": accuracy,
+        "residuals": [
+            {
+                "id": cid,
+                "source": None if prob.sources is None else prob.sources[i],
+                "station": prob.station_ids[i],
+                "before_mm": [float(v) for v in result.residuals_before_mm[i]],
+                "after_mm": [float(v) for v in result.residuals_after_mm[i]],
+                "before_norm_mm": float(before[i]),
+                "after_norm_mm": float(after[i]),
+            }
+            for i, cid in enumerate(result.capture_ids)
+        ],
+        "warnings": list(prob.warnings),
+    }
+    if validation is not None:
+        accuracy["validation"] = {
+            "before": validation.before.as_dict(),
+            "after": validation.after.as_dict(),
+            "position_sigma_mm_mean": float(np.mean(validation.position_sigma_mm)),
+            "position_sigma_mm_max": float(np.max(validation.position_sigma_mm)),
+        }
+        vb, va = _norms(validation.residuals_before_mm), _norms(validation.residuals_after_mm)
+        out["validation_residuals"] = [
+            {
+                "id": cid,
+                "before_norm_mm": float(vb[i]),
+                "after_norm_mm": float(va[i]),
+                "position_sigma_mm": float(validation.position_sigma_mm[i]),
+            }
+            for i, cid in enumerate(validation.capture_ids)
+        ]
+    return out
+
+
+def _figure(width_in: float = 8.0, height_in: float = 4.5):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _per_pose_axes(ax, before: np.ndarray, after: np.ndarray, title: str) -> None:
+    poses = np.arange(1, before.size + 1)
+    ax.plot(poses, before, "o-", ms=3, lw=1, color="tab:red", label="before (nominal)")
+    ax.plot(poses, after, "s-", ms=3, lw=1, color="tab:blue", label="after (calibrated)")
+    ax.set_yscale("log" if before.max() > 20 * max(after.max(), 1e-12) else "linear")
+    ax.set_xlabel("pose")
+    ax.set_ylabel("position error [mm]")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+
+
+def plot_residuals_per_pose(
+    result: IdentificationResult, path: Path, *, validation: Validation | None = None
+) -> Path:
+    """Position error per pose before/after, at the calibration (and validation) poses."""
+    fig = _figure(9.0, 7.0 if validation is not None else 4.5)
+    panels = 2 if validation is not None else 1
+    ax = fig.add_subplot(panels, 1, 1)
+    _per_pose_axes(
+        ax,
+        _norms(result.residuals_before_mm),
+        _norms(result.residuals_after_mm),
+        f"Accuracy at the {result.problem.n_captures} calibration poses",
+    )
+    if validation is not None:
+        ax = fig.add_subplot(panels, 1, 2)
+        _per_pose_axes(
+            ax,
+            _norms(validation.residuals_before_mm),
+            _norms(validation.residuals_after_mm),
+            f"Accuracy at {len(validation.capture_ids)} validation poses (as the paper's Fig. 8)",
+        )
+    fig.savefig(path)
+    return path
+
+
+def plot_residual_histogram(result: IdentificationResult, path: Path) -> Path:
+    """Histogram of the calibrated residual components (x, y, z), mm."""
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    res = result.residuals_after_mm
+    bins = max(10, min(60, res.shape[0] // 3))
+    for k, (axis, colour) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"),
+                                           strict=True)):
+        ax.hist(res[:, k], bins=bins, histtype="step", color=colour, label=f"{axis} residual")
+    ax.set_xlabel("residual after calibration [mm]")
+    ax.set_ylabel("captures")
+    ax.set_title(f"Residuals (noise estimate sigma = {result.noise_sigma_mm:.4g} mm)")
+    ax.legend()
+    fig.savefig(path)
+    return path
+
+
+def plot_singular_values(result: IdentificationResult, path: Path) -> Path:
+    """Singular values of the scaled Jacobian at the start point, with the rank cut-off."""
+    ident = result.identifiability
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    s = np.maximum(ident.singular_values, 1e-300)
+    idx = np.arange(1, s.size + 1)
+    kept = idx <= ident.rank
+    ax.semilogy(idx[kept], s[kept], "o", color="tab:blue", label="identifiable")
+    if (~kept).any():
+        ax.semilogy(idx[~kept], s[~kept], "x", color="tab:red", label="unidentifiable")
+    if s.size:
+        ax.axhline(ident.rtol * s[0], color="grey", ls="--", lw=1, label="rank cut-off")
+    ax.set_xlabel("index")
+    ax.set_ylabel("singular value (scaled Jacobian)")
+    ax.set_title(f"rank {ident.rank} of {s.size}, condition number {ident.condition_number:.3g}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.savefig(path)
+    return path
+
+
+def write_report(
+    result: IdentificationResult,
+    out_dir: str | Path,
+    *,
+    validation: Validation | None = None,
+    sources: Sequence[str] = (),
+) -> list[Path]:
+    """Write ``report.json`` and the three PNGs into ``out_dir`` (created); returns the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = json_ready(report_dict(result, validation=validation, sources=sources))
+    json_path = out / "report.json"
+    json_path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return [
+        json_path,
+        plot_residuals_per_pose(result, out / "residuals_per_pose.png", validation=validation),
+        plot_residual_histogram(result, out / "residual_histogram.png"),
+        plot_singular_values(result, out / "singular_values.png"),
+    ]

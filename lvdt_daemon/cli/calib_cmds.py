@@ -1,0 +1,184 @@
+"""``lvdtctl calibrate``: capture logs + nominal robot -> calibrated robot, summary, report.
+
+A thin wrapper over ``calib`` (imported inside the command, so ``lvdtctl --help`` and the
+daemon never import it). Bad input is raised as ``CalibError`` / ``CaptureLogError`` /
+``OSError``; the app prints one line and exits 1.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def _summary(result, validation, written: Path, report_files) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False)
+    if not console.is_terminal:  # pipes and logs: do not squeeze the tables into 80 columns
+        console = Console(highlight=False, width=130)
+    prob = result.problem
+    console.print(
+        f"[bold]{prob.model.name}[/]: {prob.n_captures} captures ({prob.mode}), "
+        f"{len(result.names)} unknowns, method {result.method}/{result.loss}: "
+        f"{'converged' if result.converged else 'NOT converged'} in {result.iterations} "
+        f"iterations ({result.message})"
+    )
+    for warning in prob.warnings:
+        console.print(f"[yellow]warning:[/] {warning}")
+    ident = result.identifiability
+    console.print(
+        f"identifiability: rank {ident.rank} of {len(ident.names)}, condition number "
+        f"{ident.condition_number:.3g}"
+    )
+    for msg, name in zip(ident.messages, ident.removed, strict=True):
+        console.print(f"  [yellow]not identifiable[/]: {msg} (held {name} fixed)")
+
+    table = Table(title="Identified parameters (value +- one sigma)")
+    for col in ("parameter", "nominal", "calibrated", "change", "+- 1 sigma", "unit"):
+        table.add_column(col, justify="left" if col == "parameter" else "right")
+    for e in result.estimates:
+        table.add_row(
+            e.description, f"{e.start:.5f}", f"{e.value:.5f}", f"{e.change:+.5f}",
+            f"{e.sigma:.2g}", e.unit,
+        )
+    console.print(table)
+
+    acc = Table(title="Position accuracy, mm (as Tables 4-5 of the seed paper)")
+    for col in ("poses", "n", "mean before", "mean after", "max before", "max after",
+                "RMS before", "RMS after"):
+        acc.add_column(col, justify="left" if col == "poses" else "right")
+
+    def row(label, before, after):
+        acc.add_row(label, str(after.n), f"{before.mean_mm:.4f}", f"{after.mean_mm:.4f}",
+                    f"{before.max_mm:.4f}", f"{after.max_mm:.4f}", f"{before.rms_mm:.4f}",
+                    f"{after.rms_mm:.4f}")
+
+    row("calibration", result.accuracy_before, result.accuracy_after)
+    if validation is not None:
+        row("validation", validation.before, validation.after)
+    console.print(acc)
+    console.print(f"noise estimate (residual sigma per axis): {result.noise_sigma_mm:.4g} mm")
+    if validation is not None:
+        console.print(
+            "predicted position uncertainty at validation poses: mean "
+            f"{validation.position_sigma_mm.mean():.4g} mm, max "
+            f"{validation.position_sigma_mm.max():.4g} mm (one sigma)"
+        )
+    if result.outliers:
+        verb = "dropped" if result.dropped else "kept (use --drop-outliers)"
+        console.print(f"[yellow]outliers[/] (capture ids): {result.outliers}: {verb}")
+    console.print(f"calibrated model written to {written}")
+    for path in report_files:
+        console.print(f"report: {path}")
+
+
+def calibrate(
+    logs: Annotated[list[Path], typer.Argument(help="Capture log(s) (JSON Lines).")],
+    *,
+    robot: Annotated[
+        str, typer.Option("--robot", help="Nominal robot model (TOML), or 'ha06' (shipped).")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Where to write the calibrated model.")],
+    validate_logs: Annotated[
+        list[Path] | None,
+        typer.Option("--validate", help="Held-out capture log(s) for validation (repeatable)."),
+    ] = None,
+    holdout: Annotated[
+        float,
+        typer.Option(help="Without --validate: fraction of captures held out for validation."),
+    ] = 0.0,
+    report: Annotated[
+        Path | None, typer.Option("--report", help="Folder for report.json and PNG plots.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    method: Annotated[str, typer.Option(help="damped (paper Eq. 4) or scipy.")] = "damped",
+    loss: Annotated[str, typer.Option(help="linear, or soft_l1/huber (scipy).")] = "linear",
+    free: Annotated[
+        str | None,
+        typer.Option(help="Comma-separated robot parameters to identify (e.g. a2,d3), "
+                          "instead of the model file's free lists."),
+    ] = None,
+    identify_rotation: Annotated[
+        bool, typer.Option(help="Also identify the rotation of unknown stations.")
+    ] = False,
+    include_flagged: Annotated[
+        bool, typer.Option(help="Use flagged (forced) captures too.")
+    ] = False,
+    reduce: Annotated[
+        bool,
+        typer.Option(help="Remove unidentifiable directions (--no-reduce: fail, listing them)."),
+    ] = True,
+    drop_outliers: Annotated[
+        bool, typer.Option(help="Drop outlier captures and solve again.")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seed of the --holdout split.")] = 0,
+) -> None:
+    """Identify the robot's kinematic errors from capture logs and write a calibrated model."""
+    from calib.errors import CalibError
+    from calib.identify import held_out_split, identify, validate
+    from calib.logs import problem_from_logs
+    from calib.report import json_ready, report_dict, write_report
+    from calib.robot_model import save_robot_model
+    from lvdt_daemon.cli.cell_cmds import load_robot
+
+    nominal = load_robot(robot)
+    free_names = None if free is None else [f.strip() for f in free.split(",") if f.strip()]
+    problem = problem_from_logs(
+        logs, nominal, include_flagged=include_flagged, free=free_names,
+        identify_rotation=identify_rotation,
+    )
+    held_out = None
+    if validate_logs:
+        held_out = problem_from_logs(
+            validate_logs, nominal, include_flagged=include_flagged, free=[],
+            identify_rotation=identify_rotation,
+        )
+    elif holdout:
+        if not 0.0 < holdout < 1.0:
+            raise CalibError(f"--holdout must be between 0 and 1, got {holdout}")
+        problem, held_out = held_out_split(problem, fraction=holdout, seed=seed)
+    result = identify(
+        problem, method=method, loss=loss, reduce=reduce, drop_outliers=drop_outliers
+    )
+    validation = validate(result, held_out) if held_out is not None else None
+
+    after = result.accuracy_after
+    provenance = {
+        "source_logs": [str(p) for p in logs],
+        "nominal_model": robot,
+        "method": f"{result.method}/{result.loss}",
+        "captures": result.problem.n_captures,
+        "identified": result.names,
+        "not_identifiable": list(result.identifiability.messages),
+        "residual_mean_mm": after.mean_mm,
+        "residual_max_mm": after.max_mm,
+        "residual_rms_mm": after.rms_mm,
+    }
+    if validation is not None:
+        provenance["validation_logs"] = [str(p) for p in validate_logs or []] or [
+            f"{holdout:g} held out of the calibration logs (seed {seed})"
+        ]
+        provenance["validation_mean_mm"] = validation.after.mean_mm
+        provenance["validation_max_mm"] = validation.after.max_mm
+    written = save_robot_model(result.model, out, provenance=provenance)
+    sources = [str(p) for p in logs]
+    files = (
+        write_report(result, report, validation=validation, sources=sources)
+        if report is not None
+        else []
+    )
+    if as_json:
+        data = json_ready(report_dict(result, validation=validation, sources=sources))
+        data["calibrated_model"] = str(written)
+        typer.echo(json.dumps(data, indent=2, allow_nan=False))
+        return
+    _summary(result, validation, written, files)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate)

@@ -1,0 +1,160 @@
+"""``lvdtctl calibrate`` end to end on logs written by the daemon's log writer, and the
+errors a user gets for bad logs (one line naming file and line, exit 1)."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from calib.errors import CalibError
+from calib.kinematics import model_to_vector
+from calib.logs import problem_from_logs
+from calib.robot_model import ha06_nominal, load_robot_model
+from lvdt_daemon.capture_log import Capture, CaptureLogWriter, Header, Station
+from lvdt_daemon.cli.app import app
+
+NOMINAL_PATH = "calib/data/ha06_nominal.toml"
+
+
+def write_log(path, problem, *, mode=None, station_known=None, flags_at=(), joints=None):
+    """Write ``problem``'s captures through the daemon's ``CaptureLogWriter``."""
+    st = problem.stations["S1"]
+    station = Station(
+        xyz_mm=list(st.xyz_mm),
+        rpy_deg=list(st.rpy_deg),
+        known=st.known if station_known is None else station_known,
+    )
+    header = Header(mode=mode or problem.mode, robot="HA06", stations={"S1": station})
+    with CaptureLogWriter(path, header) as writer:
+        for i, (q, xyz) in enumerate(zip(problem.q_rad, problem.xyz_mm, strict=True)):
+            joints_deg = list(np.rad2deg(q)) if joints is None else joints
+            writer.append_capture(
+                Capture(
+                    id=i + 1, station="S1", joints_deg=joints_deg, xyz_mm=list(xyz),
+                    flags=["unsettled"] if i in flags_at else [],
+                )
+            )
+    return path
+
+
+def run(*args):
+    result = CliRunner().invoke(app, [str(a) for a in args])
+    return result.exit_code, result.output
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """A small-displacement log (station pose unknown) and a validation log."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_sim", Path(__file__).with_name("conftest.py"))
+    sim = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sim)
+    tmp = tmp_path_factory.mktemp("logs")
+    problem, real = sim.simulate("small_displacement", known=False, m=40, seed=1)
+    val_problem, _ = sim.simulate("small_displacement", known=True, m=15, seed=2)
+    cal = write_log(tmp / "cal.jsonl", problem, flags_at=(3,))
+    val = write_log(tmp / "val.jsonl", val_problem)
+    return cal, val, real, problem
+
+
+def test_calibrate_end_to_end(tmp_path, logs):
+    cal, val, real, _ = logs
+    out, report = tmp_path / "ha06_cal.toml", tmp_path / "report"
+    code, output = run(
+        "calibrate", cal, "--robot", NOMINAL_PATH, "--out", out, "--validate", val,
+        "--report", report,
+    )
+    assert code == 0, output
+    for text in ("Identified parameters", "calibration", "validation", "rank 23 of 23",
+                 "skipped 1 flagged capture", "a of joint 2"):
+        assert text in output, text
+    calibrated = load_robot_model(out)
+    truth = model_to_vector(real)
+    np.testing.assert_allclose(model_to_vector(calibrated), truth, atol=1e-7)
+    assert calibrated.provenance["source_logs"] == [str(cal)]
+    assert calibrated.provenance["captures"] == 39
+    assert calibrated.provenance["validation_max_mm"] < 1e-6
+    data = json.loads((report / "report.json").read_text())
+    assert data["accuracy"]["calibration"]["after"]["max_mm"] < 1e-6
+    assert data["accuracy"]["validation"]["before"]["mean_mm"] > 0.5
+    assert len(data["residuals"]) == 39 and data["residuals"][0]["source"] == f"{cal}:2"
+    assert {p["name"] for p in data["parameters"]} >= {"a2", "d3", "station S1.x"}
+    for png in ("residuals_per_pose.png", "residual_histogram.png", "singular_values.png"):
+        assert (report / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The calibrated file feeds back in: calibrating it again changes no robot parameter
+    # (only the log's station guess moves again).
+    code, output = run("calibrate", cal, "--robot", out, "--out", tmp_path / "again.toml",
+                       "--json")
+    assert code == 0, output
+    again = json.loads(output)
+    robot_changes = [p["change"] for p in again["parameters"] if " of joint " in p["description"]]
+    assert len(robot_changes) == 20 and max(map(abs, robot_changes)) < 1e-7
+    assert again["calibrated_model"] == str(tmp_path / "again.toml")
+
+
+def test_holdout_split_and_json(tmp_path, logs):
+    cal, _, _, _ = logs
+    code, output = run("calibrate", cal, "--robot", "ha06", "--out", tmp_path / "c.toml",
+                       "--holdout", "0.25", "--json")
+    assert code == 0, output
+    data = json.loads(output)
+    assert data["captures"] + data["accuracy"]["validation"]["after"]["n"] == 39
+
+
+def test_too_few_captures_joint_mismatch_and_mixed_modes_are_one_line_errors(tmp_path, logs):
+    cal, _, _, problem = logs
+    short = write_log(tmp_path / "short.jsonl", problem.subset(np.arange(40) < 4))
+    code, output = run("calibrate", short, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and "Traceback" not in output
+    assert f"{short}: 4 usable capture(s) give 12 equations for 23 unknowns" in output
+
+    five = write_log(tmp_path / "five.jsonl", problem, joints=[0.0] * 5)
+    code, output = run("calibrate", five, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1
+    assert f"{five}:2: capture 1 has 5 joints but robot 'HA06' has 6" in output
+
+    laser = write_log(tmp_path / "laser.jsonl", problem, mode="laser_tracker")
+    with pytest.raises(CalibError, match=rf"{laser}:1: mode.*differ from {cal}"):
+        problem_from_logs([cal, laser], ha06_nominal())
+
+    moved = write_log(tmp_path / "moved.jsonl", problem, station_known=True)
+    with pytest.raises(CalibError, match="station 'S1' differs from its definition"):
+        problem_from_logs([cal, moved], ha06_nominal())
+
+
+def test_nan_and_unknown_station_name_file_and_line(tmp_path, logs):
+    cal, _, _, _ = logs
+    lines = cal.read_text().splitlines()
+    bad = json.loads(lines[2])
+    bad["xyz_mm"][1] = float("nan")
+    nan_log = tmp_path / "nan.jsonl"
+    nan_log.write_text("\n".join([*lines[:2], json.dumps(bad), *lines[3:]]) + "\n")
+    code, output = run("calibrate", nan_log, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and f"{nan_log}:3" in output and "finite" in output
+
+    bad = json.loads(lines[4])
+    bad["station"] = "S9"
+    unknown = tmp_path / "unknown.jsonl"
+    unknown.write_text("\n".join([*lines[:4], json.dumps(bad), *lines[5:]]) + "\n")
+    code, output = run("calibrate", unknown, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and f"{unknown}:5" in output and "S9" in output
+
+
+def test_no_reduce_lists_what_cannot_be_identified(tmp_path, logs):
+    cal, _, _, _ = logs
+    code, output = run(
+        "calibrate", cal, "--robot", NOMINAL_PATH, "--out", tmp_path / "x", "--no-reduce",
+        "--free", "alpha2,a2,theta2,d2,alpha3,a3,beta3,theta3,d3",
+    )
+    assert code == 1
+    assert "d of joint 2 and d of joint 3 act along parallel axes" in output
+    assert not (tmp_path / "x").exists()
+
+
+def test_include_flagged_uses_every_capture(logs):
+    cal, _, _, _ = logs
+    assert problem_from_logs([cal], ha06_nominal()).n_captures == 39
+    assert problem_from_logs([cal], ha06_nominal(), include_flagged=True).n_captures == 40
