@@ -58,14 +58,17 @@ class CanSource(SampleSource):
         signals: dict[str, str] | None = None,
         bitrate: int | None = None,
         bus: can.BusABC | None = None,
+        bus_options: dict | None = None,
     ) -> CanSource:
         codec = DbcCodec(dbc, message=message, signals=signals)
         owns_bus = bus is None
         if bus is None:
-            kwargs = {"bitrate": bitrate} if bitrate is not None else {}
+            kwargs = dict(bus_options or {})
+            if bitrate is not None:
+                kwargs["bitrate"] = bitrate
             try:
                 bus = can.Bus(interface=interface, channel=channel, **kwargs)
-            except (can.CanError, OSError, ValueError) as exc:
+            except (can.CanError, OSError, ValueError, TimeoutError) as exc:
                 raise DeviceLost(
                     f"CAN {interface}:{channel}: cannot open bus: {exc}", reason="open_failed"
                 ) from None

@@ -116,10 +116,13 @@ def open_can_source(
     signals: dict[str, str] | None = None,
     bitrate: int | None = None,
     bus: can.BusABC | None = None,
+    bus_options: dict | None = None,
 ) -> SampleSource:
     """A source on a python-can bus: ``can.Bus(interface=..., channel=..., bitrate=...)``,
-    or the given ``bus`` (which the source then does not shut down). ``dbc``/``message``/
-    ``signals`` select the layout (default: the shipped DBC, see ``drivers.codecs.dbc``).
+    or the given ``bus`` (which the source then does not shut down). ``bus_options`` are
+    further ``can.Bus`` keywords (e.g. ``host``/``port`` for ``interface="socketcand"``).
+    ``dbc``/``message``/``signals`` select the layout (default: the shipped DBC, see
+    ``drivers.codecs.dbc``).
 
     Raises ``DeviceLost(reason="open_failed")`` if the bus cannot be opened and
     ``ConfigError`` for a bad DBC, message or signal name.
@@ -135,4 +138,5 @@ def open_can_source(
         signals=signals,
         bitrate=bitrate,
         bus=bus,
+        bus_options=bus_options,
     )

@@ -21,6 +21,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "lvdt_daemon.cli.daemon_cmds",
     "lvdt_daemon.cli.capture_cmds",
     "lvdt_daemon.cli.calib_cmds",
+    "lvdt_daemon.cli.device_cmds",
+    "lvdt_daemon.cli.study_cmds",
 )
 
 

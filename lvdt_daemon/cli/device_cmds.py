@@ -1,0 +1,339 @@
+"""``lvdtctl decode`` (recordings -> samples) and ``lvdtctl simulate-device`` (a fake ADC).
+
+Thin wrappers over ``drivers.replay`` and ``drivers.sim``; the drivers are imported inside
+the commands so ``lvdtctl --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated, TextIO
+
+import typer
+
+CSV_COLUMNS = (
+    "seq",
+    "device_time_us",
+    "wall_time",
+    "c0",
+    "c1",
+    "c2",
+    "status",
+    "x_mm",
+    "y_mm",
+    "z_mm",
+    "in_range_x",
+    "in_range_y",
+    "in_range_z",
+    "usable",
+)
+
+# CAN layout options shared by both commands.
+DbcOption = Annotated[
+    Path | None, typer.Option("--dbc", help="CAN: DBC file (default: the shipped one).")
+]
+MessageOption = Annotated[
+    str | None, typer.Option("--message", help="CAN: DBC message name or frame id (0x181).")
+]
+SignalOption = Annotated[
+    list[str] | None,
+    typer.Option("--signal", help="CAN: ROLE=SIGNAL, roles ch0 ch1 ch2 seq status (repeatable)."),
+]
+
+
+def parse_signals(pairs: list[str]) -> dict[str, str] | None:
+    """``["ch0=ai_x", "seq=counter"]`` -> ``{"ch0": "ai_x", "seq": "counter"}``."""
+    out: dict[str, str] = {}
+    for pair in pairs:
+        role, sep, name = pair.partition("=")
+        if not sep or not role or not name:
+            raise typer.BadParameter(f"expected ROLE=SIGNAL, got {pair!r}", param_hint="--signal")
+        out[role.strip()] = name.strip()
+    return out or None
+
+
+def parse_message(text: str | None) -> str | int | None:
+    """A DBC message name, or a frame id written as ``0x181`` / ``385``."""
+    if text is None:
+        return None
+    try:
+        return int(text, 0)
+    except ValueError:
+        return text
+
+
+def parse_xyz(text: str, option: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise typer.BadParameter(f"expected X,Y,Z in mm, got {text!r}", param_hint=option)
+    return values  # type: ignore[return-value]
+
+
+def load_sensor(path: Path | None):
+    from drivers.sensor_model import SensorModel
+
+    return SensorModel.default() if path is None else SensorModel.from_file(path)
+
+
+def _sample_row(sample, *, timed: bool) -> tuple:
+    x, y, z = sample.xyz_mm
+    return (
+        sample.seq,
+        sample.device_time_us,
+        sample.wall_time if timed else None,
+        *sample.counts,
+        sample.status,
+        x,
+        y,
+        z,
+        *sample.in_range,
+        sample.usable,
+    )
+
+
+class SampleWriter:
+    """Samples as JSON Lines (one object per sample) or CSV with a header."""
+
+    def __init__(self, out: TextIO, fmt: str, *, timed: bool) -> None:
+        self.out = out
+        self.fmt = fmt
+        self.timed = timed
+        self.count = 0
+        self._csv = csv.writer(out, lineterminator="\n") if fmt == "csv" else None
+        if self._csv is not None:
+            self._csv.writerow(CSV_COLUMNS)
+
+    def write(self, samples: list) -> None:
+        self.count += len(samples)
+        if self._csv is not None:
+            self._csv.writerows(_sample_row(s, timed=self.timed) for s in samples)
+            return
+        dumps = json.dumps
+        self.out.writelines(
+            dumps(
+                {
+                    "seq": s.seq,
+                    "device_time_us": s.device_time_us,
+                    "wall_time": s.wall_time if self.timed else None,
+                    "counts": list(s.counts),
+                    "status": s.status,
+                    "xyz_mm": list(s.xyz_mm),
+                    "in_range": list(s.in_range),
+                    "usable": s.usable,
+                }
+            )
+            + "\n"
+            for s in samples
+        )
+
+
+def decode(
+    input_path: Annotated[
+        Path,
+        typer.Argument(metavar="INPUT", help="Raw serial dump, or a CAN log (.log/.asc/.blf)."),
+    ],
+    *,
+    sensor: Annotated[
+        Path | None,
+        typer.Option("--sensor", help="Sensor file (default: the shipped nominal one)."),
+    ] = None,
+    protocol: Annotated[
+        str, typer.Option("--protocol", help="auto, binary, ascii or can.")
+    ] = "auto",
+    fmt: Annotated[str, typer.Option("--format", help="jsonl or csv.")] = "jsonl",
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="Write here instead of stdout.")
+    ] = None,
+    dbc: DbcOption = None,
+    message: MessageOption = None,
+    signal_names: SignalOption = None,
+    allow_missing_checksum: Annotated[
+        bool, typer.Option("--allow-missing-checksum", help="ascii: accept lines without *HH.")
+    ] = False,
+) -> None:
+    """Decode a recording through a sensor file into samples; health counters to stderr."""
+    from drivers.codecs.dbc import DbcCodec
+    from drivers.errors import ConfigError
+    from drivers.health import HealthCounters
+    from drivers.replay import PROTOCOLS, decode_can_log, decode_serial_dump, detect_protocol
+
+    if protocol not in PROTOCOLS:
+        raise typer.BadParameter(f"choose one of {list(PROTOCOLS)}", param_hint="--protocol")
+    if fmt not in ("jsonl", "csv"):
+        raise typer.BadParameter("choose jsonl or csv", param_hint="--format")
+    if not input_path.exists():
+        raise ConfigError(f"{input_path}: no such file")
+    model = load_sensor(sensor)
+    if protocol == "auto":
+        protocol = detect_protocol(input_path)
+    if protocol == "can":
+        codec = DbcCodec(
+            dbc, message=parse_message(message), signals=parse_signals(signal_names or [])
+        )
+        health = codec.health
+        batches = decode_can_log(input_path, codec=codec, sensor=model)
+    else:
+        health = HealthCounters()
+        batches = decode_serial_dump(
+            input_path,
+            protocol=protocol,
+            sensor=model,
+            health=health,
+            allow_missing_checksum=allow_missing_checksum,
+        )
+    out = open(output, "w", encoding="utf-8", newline="") if output else sys.stdout  # noqa: SIM115
+    writer = SampleWriter(out, fmt, timed=protocol == "can")
+    try:
+        for batch in batches:
+            writer.write(batch)
+        out.flush()
+    except BrokenPipeError:
+        # The reader went away (``| head``): stop quietly, like any Unix filter.
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - swallow the interpreter's flush
+        return
+    finally:
+        if output:
+            out.close()
+    counters = " ".join(f"{k}={v}" for k, v in health.as_dict().items())
+    typer.echo(f"{input_path} ({protocol}): {writer.count} samples; {counters}", err=True)
+
+
+def simulate_device(
+    *,
+    transport: Annotated[str, typer.Option("--transport", help="pty or can.")] = "pty",
+    protocol: Annotated[str, typer.Option("--protocol", help="pty: binary or ascii.")] = "binary",
+    link: Annotated[
+        Path | None, typer.Option("--link", help="pty: also keep this symlink to the pty.")
+    ] = None,
+    interface: Annotated[
+        str, typer.Option("--interface", help="can: python-can interface (virtual, socketcan).")
+    ] = "virtual",
+    channel: Annotated[str, typer.Option("--channel", help="can: channel name.")] = "lvdt-sim",
+    socketcand_port: Annotated[
+        int | None,
+        typer.Option(
+            "--socketcand-port",
+            help="can: also serve the bus as socketcand on 127.0.0.1:PORT (0 picks one), so "
+            "another process can use python-can interface='socketcand'.",
+        ),
+    ] = None,
+    dbc: DbcOption = None,
+    message: MessageOption = None,
+    signal_names: SignalOption = None,
+    true_sensor: Annotated[
+        Path | None,
+        typer.Option("--true-sensor", help="Sensor file the simulated hardware obeys."),
+    ] = None,
+    position: Annotated[
+        str, typer.Option("--position", help="Ball centre X,Y,Z mm (sensor frame).")
+    ] = "0,0,0",
+    circle_mm: Annotated[
+        float, typer.Option("--circle-mm", help="Move the ball on a circle of this radius.")
+    ] = 0.0,
+    period_s: Annotated[float, typer.Option("--period-s", help="Circle period.")] = 10.0,
+    rate_hz: Annotated[float, typer.Option("--rate", help="Samples per second.")] = 1000.0,
+    noise_mm: Annotated[float, typer.Option("--noise-mm", help="Noise std dev per axis.")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    duration_s: Annotated[
+        float, typer.Option("--duration", help="Stop after this many seconds (0: at Ctrl-C).")
+    ] = 0.0,
+) -> None:
+    """Run the simulated ADC on a new pty (printing its path) or on a CAN channel."""
+    import can
+
+    from drivers.errors import ConfigError
+    from drivers.sim import SimulatedAdc, SimulatedCanDevice, SimulatedPtyDevice
+
+    centre = parse_xyz(position, "--position")
+    if circle_mm:
+        omega = 2 * math.pi / period_s
+
+        def moving(t_s: float) -> tuple[float, float, float]:
+            return (
+                centre[0] + circle_mm * math.cos(omega * t_s),
+                centre[1] + circle_mm * math.sin(omega * t_s),
+                centre[2],
+            )
+
+        path = moving
+    else:
+
+        def path(t_s: float) -> tuple[float, float, float]:
+            return centre
+
+    adc = SimulatedAdc(
+        load_sensor(true_sensor), position=path, rate_hz=rate_hz, noise_mm=noise_mm, seed=seed
+    )
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    devices: list = []
+    try:
+        if transport == "pty":
+            device = SimulatedPtyDevice(adc, protocol=protocol, link_path=link).start()
+            devices.append(device)
+            typer.echo(f"pty {device.pty_path} ({protocol}, {rate_hz:g} Hz)")
+            if link is not None:
+                typer.echo(f"link {link} -> {device.pty_path}")
+        elif transport == "can":
+            device = SimulatedCanDevice(
+                adc,
+                interface=interface,
+                channel=channel,
+                dbc=dbc,
+                message=parse_message(message),
+                signals=parse_signals(signal_names or []),
+            ).start()
+            devices.append(device)
+            typer.echo(f"can {interface}:{channel} (id {device.codec.frame_id:#x}, {rate_hz:g} Hz)")
+            if socketcand_port is not None:
+                from drivers.socketcand import SocketcandServer
+
+                tap = can.Bus(interface=interface, channel=channel)
+                server = SocketcandServer(tap, channel=channel, port=socketcand_port).start()
+                devices.append(server)
+                devices.append(_BusCloser(tap))
+                typer.echo(
+                    f"socketcand 127.0.0.1:{server.port} channel {channel} "
+                    f"(python-can: interface='socketcand', host='127.0.0.1', "
+                    f"port={server.port}, channel='{channel}')"
+                )
+            elif interface == "virtual":
+                typer.echo(
+                    "note: a virtual bus is only visible in this process; add "
+                    "--socketcand-port 0 to reach it from another one",
+                    err=True,
+                )
+        else:
+            raise ConfigError(f"unknown transport {transport!r}; choose pty or can")
+        sys.stdout.flush()
+        try:
+            stop.wait(duration_s if duration_s > 0 else None)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        for device in reversed(devices):
+            device.stop()
+        signal.signal(signal.SIGTERM, previous)
+
+
+class _BusCloser:
+    def __init__(self, bus) -> None:
+        self.bus = bus
+
+    def stop(self) -> None:
+        self.bus.shutdown()
+
+
+def register(app: typer.Typer) -> None:
+    app.command("decode")(decode)
+    app.command("simulate-device")(simulate_device)

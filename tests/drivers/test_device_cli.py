@@ -1,0 +1,167 @@
+"""``lvdtctl decode`` and ``lvdtctl simulate-device`` through the real CLI."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+import serial
+from typer.testing import CliRunner
+
+from drivers.codecs.ascii import encode_ascii_line
+from drivers.codecs.binary import encode_binary_frame
+from drivers.codecs.dbc import DbcCodec
+from drivers.sample import Frame
+from drivers.sensor_model import SensorModel
+from lvdt_daemon.cli.app import app
+
+runner = CliRunner()
+FRAMES = [Frame(s, 1000 * s, (16384, -8192, 3277 * s), 0) for s in range(5)]
+FRAMES[3] = Frame(3, 3000, (16384, -8192, 0), 0x10)  # excitation fault
+
+
+def run(*args: str):
+    return runner.invoke(app, list(args))
+
+
+def test_decode_binary_dump_to_jsonl(tmp_path):
+    dump = tmp_path / "adc.bin"
+    dump.write_bytes(b"\x00junk" + b"".join(encode_binary_frame(f) for f in FRAMES))
+    result = run("decode", str(dump))
+    assert result.exit_code == 0, result.output
+    records = [json.loads(line) for line in result.stdout.splitlines()]
+    assert [r["seq"] for r in records] == [0, 1, 2, 3, 4]
+    assert records[1]["xyz_mm"] == pytest.approx([1.25, -0.625, 0.25], abs=1e-4)
+    assert [r["usable"] for r in records] == [True, True, True, False, True]
+    assert "5 samples" in result.stderr and "discarded_bytes=5" in result.stderr
+
+
+def test_decode_ascii_dump_to_csv_with_a_sensor_file(tmp_path, skewed_sensor):
+    sensor_file = tmp_path / "sensor.toml"
+    skewed_sensor.save(sensor_file)
+    dump = tmp_path / "adc.txt"
+    dump.write_bytes(b"".join(encode_ascii_line(f) for f in FRAMES) + b"$LVDT,bad*00\r\n")
+    out = tmp_path / "samples.csv"
+    result = run(
+        "decode", str(dump), "--sensor", str(sensor_file), "--format", "csv", "-o", str(out)
+    )
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader(io.StringIO(out.read_text())))
+    assert len(rows) == 5 and rows[0]["device_time_us"] == "0"
+    expected = skewed_sensor.convert(*FRAMES[2].counts)[0]
+    assert [float(rows[2][k]) for k in ("x_mm", "y_mm", "z_mm")] == pytest.approx(expected)
+    assert "checksum_errors=1" in result.stderr
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_decode_can_logs(tmp_path, suffix):
+    path = tmp_path / f"bus{suffix}"
+    codec = DbcCodec()
+    with can.Logger(path) as logger:
+        for k, frame in enumerate(FRAMES):
+            msg = codec.encode(frame)
+            msg.timestamp = 1700000000.0 + k / 1000
+            logger.on_message_received(msg)
+        logger.on_message_received(
+            can.Message(timestamp=1700000001.0, arbitration_id=0x40, is_error_frame=True)
+        )
+    result = run("decode", str(path), "--format", "csv")
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader(io.StringIO(result.stdout)))
+    assert [int(r["c2"]) for r in rows] == [f.counts[2] for f in FRAMES]
+    assert float(rows[4]["wall_time"]) == pytest.approx(1700000000.004, abs=1e-5)
+    assert "can_error_frames=1" in result.stderr
+    # python-can keeps the error class (here bus-off) only in .blf.
+    assert ("bus_off=1" in result.stderr) == (suffix == ".blf")
+
+
+def test_decode_errors_are_one_line(tmp_path):
+    result = run("decode", str(tmp_path / "missing.bin"))
+    assert result.exit_code == 1 and "missing.bin: no such file" in result.stderr
+    text = tmp_path / "notes.txt"
+    text.write_text("hello\n")
+    result = run("decode", str(text))
+    assert result.exit_code == 1 and "pass --protocol" in result.stderr
+    bad_sensor = tmp_path / "s.toml"
+    bad_sensor.write_text("format = 'lvdt-sensor'\n")
+    result = run("decode", str(text), "--protocol", "ascii", "--sensor", str(bad_sensor))
+    assert result.exit_code == 1 and "s.toml: field 'version'" in result.stderr
+    assert "Traceback" not in result.output
+
+
+def _start(*args: str) -> tuple[subprocess.Popen, list[str]]:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "from lvdt_daemon.cli import main; main()",
+            "simulate-device",
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    return proc, [proc.stdout.readline()]
+
+
+def _finish(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    proc.communicate(timeout=10)
+    assert proc.returncode == 0
+
+
+def test_simulate_device_on_a_pty_from_another_process(tmp_path):
+    link = tmp_path / "adc"
+    proc, (first,) = _start("--link", str(link), "--position", "1,-1,0.5", "--duration", "20")
+    try:
+        assert first.startswith("pty /dev/"), first
+        port = serial.serial_for_url(str(link), baudrate=921600, timeout=0.2)
+        from drivers.codecs.binary import BinaryDecoder
+
+        decoder = BinaryDecoder()
+        frames: list = []
+        deadline = time.monotonic() + 5
+        while len(frames) < 10 and time.monotonic() < deadline:
+            frames += decoder.feed(port.read(4096))
+        port.close()
+    finally:
+        _finish(proc)
+    assert len(frames) >= 10
+    xyz, _ = SensorModel.default().convert(*frames[-1].counts)
+    assert xyz == pytest.approx((1.0, -1.0, 0.5), abs=1e-4)
+    assert not link.exists()  # stopping unplugs and removes the link
+
+
+def test_simulate_device_serves_socketcand_to_another_process():
+    proc, (first,) = _start(
+        "--transport", "can", "--channel", "sim-sc", "--socketcand-port", "0",
+        "--position", "0,2,-2", "--duration", "20",
+    )  # fmt: skip
+    try:
+        assert first.startswith("can virtual:sim-sc"), first
+        line = proc.stdout.readline()
+        assert line.startswith("socketcand 127.0.0.1:"), line
+        port = int(line.split()[1].split(":")[1])
+        from drivers.source import open_can_source
+
+        with open_can_source(
+            interface="socketcand",
+            channel="sim-sc",
+            bus_options={"host": "127.0.0.1", "port": port},
+        ) as src:
+            samples: list = []
+            deadline = time.monotonic() + 5
+            while len(samples) < 20 and time.monotonic() < deadline:
+                samples += src.read(0.2)
+    finally:
+        _finish(proc)
+    assert len(samples) >= 20
+    assert samples[-1].xyz_mm == pytest.approx((0.0, 2.0, -2.0), abs=1e-4)
