@@ -338,6 +338,37 @@ def small_displacement_data(
     return CellData(SMALL_DISPLACEMENT, q, measured, ids, _by_id(stations), true, sigma_mm)
 
 
+def small_displacement_at(
+    real: RobotModel,
+    station: StationTruth,
+    q_rad: np.ndarray,
+    *,
+    sigma_mm: float = SIGMA_SENSOR_MM,
+    rng: np.random.Generator,
+) -> CellData:
+    """Small-displacement readings at given configurations ``q_rad`` ``(m, n)`` (e.g. a plan).
+
+    The reading is where the REAL ball is in the station frame, plus noise.
+
+    Raises:
+        CalibError: some configurations put the real ball outside the 5 mm cube (as the
+            sensor would report out of range), naming how many and the worst.
+    """
+    q = np.asarray(q_rad, dtype=float)
+    frame = station.matrix
+    true = (forward_points(real, q) - frame[:3, 3]) @ frame[:3, :3]
+    outside = np.flatnonzero(np.any(np.abs(true) > CUBE_HALF_MM, axis=1))
+    if outside.size:
+        worst = float(np.abs(true).max())
+        raise CalibError(
+            f"station {station.id}: {outside.size} of {len(q)} poses put the real ball outside "
+            f"the {2 * CUBE_HALF_MM:g} mm cube (worst {worst:.2f} mm from its centre)"
+        )
+    measured = true + rng.normal(0.0, sigma_mm, true.shape)
+    ids = np.full(len(q), station.id)
+    return CellData(SMALL_DISPLACEMENT, q, measured, ids, _by_id([station]), true, sigma_mm)
+
+
 def laser_tracker_data(
     real: RobotModel,
     tracker: StationTruth,
@@ -347,11 +378,19 @@ def laser_tracker_data(
     rng: np.random.Generator,
     floor_z_mm: float = -300.0,
     min_radius_mm: float = 400.0,
+    q_min_rad=None,
+    q_max_rad=None,
 ) -> CellData:
     """Laser tracker: configurations across the workspace (see :func:`workspace_configurations`
-    for ``floor_z_mm``, ``min_radius_mm``), points read in the tracker frame."""
+    for the other arguments), points read in the tracker frame."""
     q = workspace_configurations(
-        real, n_poses, rng=rng, floor_z_mm=floor_z_mm, min_radius_mm=min_radius_mm
+        real,
+        n_poses,
+        rng=rng,
+        floor_z_mm=floor_z_mm,
+        min_radius_mm=min_radius_mm,
+        q_min_rad=q_min_rad,
+        q_max_rad=q_max_rad,
     )
     frame = tracker.matrix
     true = (forward_points(real, q) - frame[:3, 3]) @ frame[:3, :3]

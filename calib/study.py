@@ -24,6 +24,7 @@ import numpy as np
 
 from calib.errors import CalibError
 from calib.identify import identify
+from calib.ik import joint_limits_rad
 from calib.kinematics import forward_points
 from calib.problem import CalibrationProblem
 from calib.robot_model import RobotModel, ha06_nominal, ha06_real
@@ -41,6 +42,7 @@ from calib.simulate import (
     place_station,
     place_tracker,
     single_point_data,
+    small_displacement_at,
     small_displacement_data,
     workspace_configurations,
 )
@@ -106,7 +108,8 @@ class StudySettings:
     - ``n_validation``: arbitrary validation configurations (the paper's 30).
     - ``floor_z_mm``, ``min_radius_mm``: what "across the workspace" excludes (under the
       table, inside the robot's body), for laser-tracker and validation configurations,
-      joints uniform within the model's limits.
+      joints uniform within the model's limits, shrunk about their middle by
+      ``joint_range_scale``.
     - ``identification``: keyword arguments for ``calib.identify.identify``.
     """
 
@@ -118,6 +121,7 @@ class StudySettings:
     margin_mm: float = 0.5
     floor_z_mm: float = -300.0
     min_radius_mm: float = 400.0
+    joint_range_scale: float = 1.0
     seed: int = 0
     identification: dict = field(default_factory=dict)
 
@@ -223,9 +227,20 @@ def validation_configurations(cell: Cell, settings: StudySettings, trial: int) -
         cell.real,
         settings.n_validation,
         rng=_trial_rng(settings, trial, 0),
-        floor_z_mm=settings.floor_z_mm,
-        min_radius_mm=settings.min_radius_mm,
+        **_workspace(cell, settings),
     )
+
+
+def _workspace(cell: Cell, settings: StudySettings) -> dict:
+    """What "across the workspace" means: keyword arguments of workspace_configurations."""
+    q_min, q_max = joint_limits_rad(cell.real)
+    middle, half = (q_min + q_max) / 2.0, (q_max - q_min) / 2.0 * settings.joint_range_scale
+    return {
+        "floor_z_mm": settings.floor_z_mm,
+        "min_radius_mm": settings.min_radius_mm,
+        "q_min_rad": middle - half,
+        "q_max_rad": middle + half,
+    }
 
 
 def _stations(cell: Cell, setup: Setup, settings: StudySettings, rng) -> tuple[list, dict]:
@@ -268,8 +283,7 @@ def simulate_setup(cell: Cell, setup: Setup, settings: StudySettings, trial: int
             n_poses,
             sigma_mm=setup.sigma_mm,
             rng=rng,
-            floor_z_mm=settings.floor_z_mm,
-            min_radius_mm=settings.min_radius_mm,
+            **_workspace(cell, settings),
         )
     if setup.mode == SINGLE_POINT:
         data = single_point_data(
@@ -280,10 +294,9 @@ def simulate_setup(cell: Cell, setup: Setup, settings: StudySettings, trial: int
             orientation_range_deg=settings.orientation_range_deg,
             rng=rng,
         )
+    elif setup.planned:
+        data = _planned_data(cell, setup, settings, stations, rng)
     else:
-        targets = None
-        if setup.planned:
-            targets = _planned_targets(cell, stations, n_poses, settings, rng)
         data = small_displacement_data(
             cell.real,
             stations,
@@ -292,13 +305,41 @@ def simulate_setup(cell: Cell, setup: Setup, settings: StudySettings, trial: int
             orientation_range_deg=settings.orientation_range_deg,
             rng=rng,
             margin_mm=settings.margin_mm,
-            targets_station_mm=targets,
         )
     return replace(data, plates=plates)
 
 
-def _planned_targets(cell, stations, n_poses, settings, rng):
-    raise CalibError("planned poses need calib.planning")
+def _planned_data(cell: Cell, setup: Setup, settings: StudySettings, stations, rng) -> CellData:
+    """Small-displacement data at poses chosen by ``calib.planning`` (D-optimal, DETMAX).
+
+    The planner is given the REAL robot and the true station position: what it would know
+    after a first, rough calibration pass. (Planned with the nominal HA06, most poses turned
+    by more than ~10 deg put the real ball outside the cube: see docs/study.md.)
+    """
+    from calib import planning
+
+    if len(stations) != 1:
+        raise CalibError("planned poses are studied for one station")
+    station = stations[0]
+    plan = planning.plan_poses(
+        cell.real,
+        planning.StationPose(station.xyz_mm, station.rpy_deg),
+        setup.n_poses or settings.n_poses,
+        station_dof=_station_dof(setup),
+        margin_mm=settings.margin_mm,
+        orientation_range_deg=settings.orientation_range_deg,
+        reference_q_rad=np.asarray(station.q_ref_rad),
+        sigma_mm=setup.sigma_mm,
+        seed=int(rng.integers(2**31)),
+    )
+    q = plan.candidates.q_rad[plan.chosen_indices]
+    return small_displacement_at(cell.real, station, q, sigma_mm=setup.sigma_mm, rng=rng)
+
+
+def _station_dof(setup: Setup) -> str:
+    if setup.station_known:
+        return "known"
+    return "pose" if setup.identify_rotation else "position"
 
 
 def calibration_problem(cell: Cell, data: CellData, setup: Setup) -> CalibrationProblem:
@@ -450,3 +491,232 @@ def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+# --- how results move with the open choices --------------------------------------------------
+
+#: Alternative fixture positions (base frame, mm) for the sensitivity sweep.
+FIXTURE_SITES_MM: dict[str, tuple[float, float, float]] = {
+    "near (900, -300, 250)": (900.0, -300.0, 250.0),
+    "default (1200, -300, 250)": DEFAULT_STATION_XYZ_MM,
+    "far (1500, -300, 250)": (1500.0, -300.0, 250.0),
+    "low (800, -300, -100)": (800.0, -300.0, -100.0),
+}
+
+
+@dataclass
+class SweepPoint:
+    """The paper's four rows re-run with one choice changed."""
+
+    choice: str
+    value: str
+    results: list[SetupResult]
+
+    def as_dict(self) -> dict:
+        return {
+            "choice": self.choice,
+            "value": self.value,
+            "rows": [{"setup": r.setup.describe(), "summary": r.summary()} for r in self.results],
+        }
+
+
+def sensitivity_payload(sweep: Sequence[SweepPoint], settings: StudySettings) -> dict:
+    return {"settings": asdict(settings), "points": [p.as_dict() for p in sweep]}
+
+
+def sweep_settings(
+    base: StudySettings,
+    *,
+    orientation_ranges_deg: Sequence[float] = (10.0, 20.0, 30.0, 45.0, 60.0),
+    pose_counts: Sequence[int] = (20, 50, 100),
+    joint_range_scales: Sequence[float] = (0.5, 1.0),
+) -> list[tuple[str, str, StudySettings]]:
+    """``(choice, value, settings)`` for each point of the sensitivity sweep."""
+    points = [
+        ("orientation range [deg]", f"{v:g}", replace(base, orientation_range_deg=v))
+        for v in orientation_ranges_deg
+    ]
+    points += [("poses", str(n), replace(base, n_poses=n)) for n in pose_counts]
+    points += [
+        ("fixture position", name, replace(base, station_xyz_mm=xyz))
+        for name, xyz in FIXTURE_SITES_MM.items()
+    ]
+    points += [
+        ("workspace joint ranges", f"x{k:g} of the limits", replace(base, joint_range_scale=k))
+        for k in joint_range_scales
+    ]
+    return points
+
+
+def sensitivity(
+    base: StudySettings,
+    *,
+    cell: Cell | None = None,
+    on_trial: Callable[[Setup, int], None] | None = None,
+    **sweep,
+) -> list[SweepPoint]:
+    """The paper's rows at every point of :func:`sweep_settings` (``base.n_trials`` each)."""
+    cell = cell or Cell.ha06()
+    return [
+        SweepPoint(
+            choice, value, run_setups(paper_setups(), settings, cell=cell, on_trial=on_trial)
+        )
+        for choice, value, settings in sweep_settings(base, **sweep)
+    ]
+
+
+# --- beyond the paper ------------------------------------------------------------------------
+
+SD, LT = SMALL_DISPLACEMENT, LASER_TRACKER
+
+
+def beyond_setups(pose_counts: Sequence[int] = (50, 100, 200, 400)) -> list[Setup]:
+    """(a) station pose unknown, (b) K stations, (c) plate with K seats, at each pose count;
+    laser-tracker references (tracker pose known, and identified) at each count."""
+    s = SIGMA_SENSOR_MM
+    out = []
+    for n in pose_counts:
+        out += [
+            Setup("laser tracker, known frame", LT, s, n_poses=n),
+            Setup(
+                "laser tracker, frame identified",
+                LT,
+                s,
+                n_poses=n,
+                station_known=False,
+                identify_rotation=True,
+            ),
+            Setup("SD, 1 station known", SD, s, n_poses=n),
+            Setup(
+                "SD, 1 station, position identified",
+                SD,
+                s,
+                n_poses=n,
+                station_known=False,
+                guess_error_deg=0.0,
+            ),
+            Setup(
+                "SD, 1 station, pose identified",
+                SD,
+                s,
+                n_poses=n,
+                station_known=False,
+                identify_rotation=True,
+            ),
+            Setup(
+                "SD, 4 stations, poses identified",
+                SD,
+                s,
+                n_poses=n,
+                n_stations=4,
+                station_known=False,
+                identify_rotation=True,
+            ),
+            Setup(
+                "SD, plate 3 seats, plate identified",
+                SD,
+                s,
+                n_poses=n,
+                plate_seats=3,
+                station_known=False,
+            ),
+            Setup(
+                "SD, plate 6 seats, plate identified",
+                SD,
+                s,
+                n_poses=n,
+                plate_seats=6,
+                station_known=False,
+            ),
+            Setup(
+                "SD, 1 station, pose identified, planned",
+                SD,
+                s,
+                n_poses=n,
+                station_known=False,
+                identify_rotation=True,
+                planned=True,
+            ),
+        ]
+    return out
+
+
+@dataclass
+class BeyondStudy:
+    """Beyond-the-paper results per orientation range, and the answer to the 2x question."""
+
+    settings: StudySettings
+    by_range: dict[float, list[SetupResult]]
+
+    def reference_mm(self, orientation_range_deg: float) -> float:
+        """Mean validation error of the paper's laser tracker set-up (known frame,
+        ``settings.n_poses`` poses), the yardstick of the 2x question."""
+        for r in self.by_range[orientation_range_deg]:
+            if (
+                r.setup.mode == LT
+                and r.setup.station_known
+                and ((r.setup.n_poses or self.settings.n_poses) == self.settings.n_poses)
+            ):
+                return r.mean("val_mean_mm")
+        raise CalibError(f"no laser-tracker run with {self.settings.n_poses} poses to compare")
+
+    def answers(self, *, factor: float = 2.0) -> list[dict]:
+        """Per set-up and orientation range: the fewest poses reaching ``factor`` x the
+        laser tracker's validation error (None if no pose count tried does)."""
+        out = []
+        for rng_deg, results in self.by_range.items():
+            target = factor * self.reference_mm(rng_deg)
+            labels = dict.fromkeys(r.setup.label for r in results if r.setup.mode == SD)
+            for label in labels:
+                runs = sorted(
+                    (r for r in results if r.setup.label == label),
+                    key=lambda r: r.setup.n_poses or 0,
+                )
+                hit = next((r for r in runs if r.mean("val_mean_mm") <= target), None)
+                out.append(
+                    {
+                        "orientation_range_deg": rng_deg,
+                        "setup": label,
+                        "target_mm": target,
+                        "poses_needed": None if hit is None else hit.setup.n_poses,
+                        "val_mean_mm_by_poses": {
+                            str(r.setup.n_poses): r.mean("val_mean_mm") for r in runs
+                        },
+                    }
+                )
+        return out
+
+    def as_dict(self) -> dict:
+        return {
+            "study": "beyond the seed paper",
+            "settings": asdict(self.settings),
+            "reference": {str(k): self.reference_mm(k) for k in self.by_range},
+            "answers": self.answers(),
+            "runs": {str(k): [r.as_dict() for r in v] for k, v in self.by_range.items()},
+        }
+
+
+def run_beyond(
+    settings: StudySettings,
+    *,
+    orientation_ranges_deg: Sequence[float] = (30.0, 60.0),
+    pose_counts: Sequence[int] = (50, 100, 200, 400),
+    cell: Cell | None = None,
+    on_trial: Callable[[Setup, int], None] | None = None,
+) -> BeyondStudy:
+    """:func:`beyond_setups` at each orientation range; the laser reference at
+    ``settings.n_poses`` is added if ``pose_counts`` lacks it."""
+    cell = cell or Cell.ha06()
+    counts = sorted(set(pose_counts))
+    by_range = {}
+    for rng_deg in orientation_ranges_deg:
+        setups = beyond_setups(counts)
+        if settings.n_poses not in counts:
+            setups.insert(0, Setup("laser tracker, known frame", LT, SIGMA_SENSOR_MM))
+        by_range[float(rng_deg)] = run_setups(
+            setups,
+            replace(settings, orientation_range_deg=float(rng_deg)),
+            cell=cell,
+            on_trial=on_trial,
+        )
+    return BeyondStudy(settings, by_range)

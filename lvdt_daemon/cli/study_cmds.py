@@ -1,0 +1,244 @@
+"""``lvdtctl study``: the seed paper's simulation study, its sensitivity, and beyond it.
+
+Thin wrappers over :mod:`calib.study`: run the Monte Carlo with a progress bar, print the
+tables beside the paper's numbers, save JSON (and the Fig. 8-like PNG).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+study_app = typer.Typer(
+    help="The seed paper's simulation study (Tables 4-5), its sensitivity, and beyond it.",
+    no_args_is_help=True,
+)
+
+Trials = Annotated[int, typer.Option("--trials", min=1, help="Monte Carlo trials per set-up.")]
+Poses = Annotated[int, typer.Option("--poses", min=4, help="Captures per calibration.")]
+Range = Annotated[
+    float,
+    typer.Option("--orientation-range", min=0.0, help="Tool rotation about the ball, deg."),
+]
+Seed = Annotated[int, typer.Option("--seed", help="Seed of the whole study.")]
+Out = Annotated[Path, typer.Option("--out", help="Directory for the JSON and PNG files.")]
+
+
+def _settings(trials: int, poses: int, orientation_range: float, seed: int):
+    from calib.study import StudySettings
+
+    return StudySettings(
+        n_trials=trials, n_poses=poses, orientation_range_deg=orientation_range, seed=seed
+    )
+
+
+class _Bar:
+    """A rich progress bar over trials (on stderr, so stdout keeps only the results)."""
+
+    def __init__(self, total: int, what: str):
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        self.progress = Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        )
+        self.task = self.progress.add_task(what, total=total)
+
+    def __enter__(self):
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.progress.__exit__(*exc)
+
+    def advance(self, setup, trial) -> None:
+        self.progress.update(self.task, advance=1, description=setup.label)
+
+
+def _cell(result, figure: str) -> str:
+    return f"{result.mean(figure):.4f}±{result.std(figure):.4f}"
+
+
+def _table(title: str):
+    """A compact table that fits 80 columns (no side borders, numbers never wrapped)."""
+    from rich import box
+    from rich.table import Table
+
+    return Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, title_justify="left")
+
+
+def paper(
+    *,
+    trials: Trials = 20,
+    poses: Poses = 50,
+    orientation_range: Range = 30.0,
+    seed: Seed = 0,
+    out: Out = Path("study-out"),
+) -> None:
+    """Tables 4 and 5 of the seed paper as a Monte Carlo, beside the paper's numbers."""
+    from rich.console import Console
+
+    from calib import study
+
+    settings = _settings(trials, poses, orientation_range, seed)
+    with _Bar(4 * trials, "paper study") as bar:
+        results = study.run_paper_study(settings, on_trial=bar.advance)
+    out.mkdir(parents=True, exist_ok=True)
+    json_path = study.save_json(out / "paper_study.json", study.paper_payload(results, settings))
+    png_path = study.plot_validation(results, out / "paper_fig8.png")
+
+    console = Console()
+    for title, figures, paper_figures in (
+        (
+            "Table 4: accuracy at the calibration points, mm",
+            ("cal_mean_mm", "cal_max_mm"),
+            ("table4_mean_mm", "table4_max_mm"),
+        ),
+        (
+            f"Table 5: accuracy at {settings.n_validation} validation points, mm",
+            ("val_mean_mm", "val_max_mm"),
+            ("table5_mean_mm", "table5_max_mm"),
+        ),
+    ):
+        table = _table(f"{title} (this study: mean±std over {trials} trials)")
+        table.add_column("sensor")
+        for column in ("sigma", "mean", "paper", "max", "paper"):
+            table.add_column(column, justify="right", no_wrap=True)
+        for r in results:
+            table.add_row(
+                r.setup.label,
+                f"{r.setup.sigma_mm:.3f}",
+                _cell(r, figures[0]),
+                f"{getattr(r.paper, paper_figures[0]):.4f}",
+                _cell(r, figures[1]),
+                f"{getattr(r.paper, paper_figures[1]):.4f}",
+            )
+        console.print(table)
+    console.print("Choices the paper leaves open (see docs/study.md for how results move):")
+    for line in study.open_choices(settings):
+        console.print(f"  - {line}")
+    console.print(f"wrote {json_path} and {png_path}")
+
+
+def sensitivity(
+    *,
+    trials: Trials = 5,
+    poses: Poses = 50,
+    orientation_range: Range = 30.0,
+    seed: Seed = 0,
+    out: Out = Path("study-out"),
+) -> None:
+    """The paper's rows with one open choice changed at a time (mean validation error)."""
+    from rich.console import Console
+
+    from calib import study
+
+    settings = _settings(trials, poses, orientation_range, seed)
+    points = study.sweep_settings(settings)
+    with _Bar(4 * trials * len(points), "sensitivity") as bar:
+        sweep = study.sensitivity(settings, on_trial=bar.advance)
+    labels = [f"{r.setup.label} {r.setup.sigma_mm:.3f}" for r in sweep[0].results]
+    table = _table(f"Mean validation error, mm (mean over {trials} trials)")
+    table.add_column("choice")
+    table.add_column("value")
+    for label in labels:
+        table.add_column(label, justify="right", no_wrap=True)
+    for point in sweep:
+        table.add_row(
+            point.choice,
+            point.value,
+            *(f"{r.mean('val_mean_mm'):.4f}" for r in point.results),
+        )
+    Console().print(table)
+    out.mkdir(parents=True, exist_ok=True)
+    path = study.save_json(out / "sensitivity.json", study.sensitivity_payload(sweep, settings))
+    Console().print(f"wrote {path}")
+
+
+def beyond(
+    *,
+    trials: Trials = 5,
+    poses: Poses = 50,
+    pose_counts: Annotated[
+        str, typer.Option("--pose-counts", help="Comma-separated pose counts to try.")
+    ] = "50,100,200,400",
+    orientation_ranges: Annotated[
+        str, typer.Option("--orientation-ranges", help="Comma-separated ranges, deg.")
+    ] = "30,60",
+    seed: Seed = 0,
+    out: Out = Path("study-out"),
+) -> None:
+    """Unknown station poses, K stations, seat plates, planned poses: when is the
+    small-displacement sensor within 2x of the laser tracker at validation?"""
+    from rich.console import Console
+
+    from calib import study
+
+    counts = _numbers(pose_counts, "--pose-counts", int)
+    ranges = _numbers(orientation_ranges, "--orientation-ranges", float)
+    settings = _settings(trials, poses, 30.0, seed)
+    n_setups = len(study.beyond_setups(counts)) + (poses not in counts)
+    with _Bar(n_setups * trials * len(ranges), "beyond the paper") as bar:
+        result = study.run_beyond(
+            settings,
+            orientation_ranges_deg=ranges,
+            pose_counts=counts,
+            on_trial=bar.advance,
+        )
+    console = Console()
+    for rng_deg, runs in result.by_range.items():
+        reference = result.reference_mm(rng_deg)
+        table = _table(
+            f"Orientation range {rng_deg:g} deg: mean validation error, mm ({trials} trials; "
+            f"x = ratio to the laser tracker with {poses} poses, {reference:.4f} mm)"
+        )
+        table.add_column("set-up")
+        for n in counts:
+            table.add_column(f"{n} poses", justify="right", no_wrap=True)
+        labels = dict.fromkeys(r.setup.label for r in runs)
+        for label in labels:
+            by_count = {r.setup.n_poses: r for r in runs if r.setup.label == label}
+            cells = []
+            for n in counts:
+                r = by_count.get(n)
+                ratio = "" if r is None else f" ({r.mean('val_mean_mm') / reference:.1f}x)"
+                cells.append("" if r is None else f"{r.mean('val_mean_mm'):.4f}{ratio}")
+            table.add_row(label, *cells)
+        console.print(table)
+    console.print("Within 2x of the laser tracker (fewest poses tried that get there):")
+    for a in result.answers():
+        needed = (
+            "not with the pose counts tried"
+            if a["poses_needed"] is None
+            else (f"{a['poses_needed']} poses")
+        )
+        console.print(f"  - {a['orientation_range_deg']:g} deg, {a['setup']}: {needed}")
+    out.mkdir(parents=True, exist_ok=True)
+    path = study.save_json(out / "beyond.json", result.as_dict())
+    console.print(f"wrote {path}")
+
+
+def _numbers(text: str, option: str, kind):
+    from calib.errors import CalibError
+
+    try:
+        values = [kind(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CalibError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+    if not values or any(v <= 0 for v in values):
+        raise CalibError(f"{option}: expected positive numbers, got {text!r}")
+    return values
+
+
+def register(app: typer.Typer) -> None:
+    study_app.command("paper")(paper)
+    study_app.command("sensitivity")(sensitivity)
+    study_app.command("beyond")(beyond)
+    app.add_typer(study_app, name="study")

@@ -1,0 +1,138 @@
+"""The paper study: a small Monte Carlo reproduces the paper's ordering; the CLI and files."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from calib import study
+from lvdt_daemon.cli.app import app
+
+SMALL = study.StudySettings(n_trials=3, n_poses=30, n_validation=20, seed=1)
+
+
+@pytest.fixture(scope="module")
+def paper_results():
+    return study.run_paper_study(SMALL)
+
+
+def test_small_study_gives_the_papers_ordering(paper_results):
+    by_row = {(r.setup.label, round(r.setup.sigma_mm, 3)): r for r in paper_results}
+    sp_eye = by_row[("single point", 0.133)]
+    laser = by_row[("laser tracker", 0.018)]
+    others = [r for r in paper_results if r is not sp_eye]
+    # Single point matched by eye is the worst, at the captures and at validation.
+    for figure in ("cal_mean_mm", "val_mean_mm", "val_max_mm"):
+        assert all(sp_eye.mean(figure) > r.mean(figure) for r in others), figure
+    # The laser tracker, spread over the workspace, is the best at validation.
+    for figure in ("val_mean_mm", "val_max_mm"):
+        assert all(laser.mean(figure) < r.mean(figure) for r in paper_results if r is not laser)
+
+
+def test_figures_are_finite_positive_and_per_trial(paper_results):
+    for r in paper_results:
+        assert len(r.trials) == SMALL.n_trials
+        for t in r.trials:
+            values = [t.cal_mean_mm, t.cal_max_mm, t.val_mean_mm, t.val_max_mm]
+            assert all(math.isfinite(v) and v > 0 for v in values)
+            assert t.cal_mean_mm <= t.cal_max_mm and t.val_mean_mm <= t.val_max_mm
+            assert len(t.val_errors_mm) == SMALL.n_validation
+        # Residuals at the captures are the noise minus what 20 fitted parameters absorb:
+        # mean norm of a 3D normal is 1.596 sigma, times sqrt(degrees of freedom / equations).
+        equations = 3 * SMALL.n_poses
+        expected = 1.596 * r.setup.sigma_mm * np.sqrt((equations - 20) / equations)
+        assert 0.8 < r.mean("cal_mean_mm") / expected < 1.2
+        assert r.std("val_mean_mm") > 0  # trials differ: the Monte Carlo really resamples
+    assert paper_results[0].paper.table5_mean_mm == 0.4615
+
+
+def test_trials_are_reproducible_from_the_seed():
+    setup = study.paper_setups()[2]
+    cell = study.Cell.ha06()
+    q_val = study.validation_configurations(cell, SMALL, 0)
+    first = study.run_trial(cell, setup, SMALL, 0, q_val)
+    again = study.run_trial(cell, setup, SMALL, 0, q_val)
+    other = study.run_trial(cell, setup, replace(SMALL, seed=2), 0, q_val)
+    assert first == again
+    assert other.val_mean_mm != first.val_mean_mm
+
+
+def test_orientation_range_moves_the_small_region_methods_not_the_laser():
+    narrow, wide = study.sensitivity(
+        replace(SMALL, n_trials=2),
+        orientation_ranges_deg=(10.0, 60.0),
+        pose_counts=(),
+        joint_range_scales=(),
+    )[:2]
+    assert (narrow.value, wide.value) == ("10", "60")
+    rows = list(zip(narrow.results, wide.results, strict=True))
+    for a, b in rows[:3]:  # single point x2, small displacement: 10 deg is far worse
+        assert a.mean("val_mean_mm") > 5 * b.mean("val_mean_mm")
+    laser_narrow, laser_wide = rows[3]
+    assert laser_narrow.mean("val_mean_mm") == pytest.approx(laser_wide.mean("val_mean_mm"))
+
+
+def test_beyond_runs_every_setup_and_answers_the_2x_question():
+    settings = replace(SMALL, n_trials=1, n_poses=24)
+    result = study.run_beyond(settings, orientation_ranges_deg=(45.0,), pose_counts=(24,))
+    runs = result.by_range[45.0]
+    labels = {r.setup.label for r in runs}
+    assert {"SD, 4 stations, poses identified", "SD, plate 6 seats, plate identified"} <= labels
+    assert all(math.isfinite(r.mean("val_mean_mm")) for r in runs)
+    answers = result.answers()
+    assert {a["setup"] for a in answers} == {
+        r.setup.label for r in runs if r.setup.mode == study.SD
+    }
+    reference = result.reference_mm(45.0)
+    for a in answers:
+        assert a["target_mm"] == pytest.approx(2 * reference)
+        reached = a["val_mean_mm_by_poses"]["24"] <= a["target_mm"]
+        assert (a["poses_needed"] == 24) == reached
+    json.dumps(result.as_dict())  # the saved payload is plain JSON
+
+
+def test_unknown_station_is_identified_near_its_true_pose():
+    setup = study.Setup(
+        "SD",
+        study.SD,
+        0.018,
+        n_poses=60,
+        station_known=False,
+        identify_rotation=True,
+        guess_error_mm=5.0,
+        guess_error_deg=1.0,
+    )
+    settings = replace(SMALL, orientation_range_deg=60.0)
+    cell = study.Cell.ha06()
+    data = study.simulate_setup(cell, setup, settings, 0)
+    truth = data.stations["S1"]
+    guess_error = np.abs(np.subtract(truth.logged.xyz_mm, truth.xyz_mm)).max()
+    result = study.identify(study.calibration_problem(cell, data, setup))
+    found_error = np.abs(np.subtract(result.stations["S1"].xyz_mm, truth.xyz_mm)).max()
+    assert guess_error > 1.0
+    assert found_error < 0.2 * guess_error
+
+
+def test_cli_paper_prints_tables_beside_the_paper_and_writes_files(tmp_path):
+    result = CliRunner().invoke(
+        app, ["study", "paper", "--trials", "1", "--poses", "20", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "Table 4" in result.output and "Table 5" in result.output
+    assert "0.4615" in result.output and "0.1658" in result.output  # the paper's numbers
+    assert "orientation range" in result.output  # the open choices are stated
+    payload = json.loads((tmp_path / "paper_study.json").read_text())
+    assert len(payload["rows"]) == 4 and payload["settings"]["n_poses"] == 20
+    assert (tmp_path / "paper_fig8.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_bad_pose_counts_is_one_line_error(tmp_path):
+    result = CliRunner().invoke(
+        app, ["study", "beyond", "--pose-counts", "50,lots", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 1
+    assert "--pose-counts: expected comma-separated numbers" in result.output
+    assert "Traceback" not in result.output
