@@ -15,7 +15,13 @@ from pathlib import Path
 
 import pytest
 
-from lvdt_daemon.settings import DEFAULT_CONFIG, Settings
+from lvdt_daemon.settings import (
+    DEFAULT_CONFIG,
+    DeviceSettings,
+    JointSettings,
+    Settings,
+    load_settings,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 SERVICE = ROOT / "systemd" / "lvdtd.service"
@@ -342,3 +348,17 @@ def test_readme_install_steps_name_the_shipped_files_and_their_destinations():
     assert "/etc/systemd/system/lvdtd.service.d/tcp-joints.conf" in section
     assert "python3 -m venv /opt/lvdt" in section  # where ExecStart looks for lvdtctl
     assert "systemctl enable --now lvdtd" in section
+
+
+def test_readme_config_step_copies_a_valid_example_and_names_real_settings():
+    section = install_section()
+    example = re.search(r"install -m 0644 (\S+\.toml) /etc/lvdt/lvdtd\.toml", section)
+    assert example, "the README should install the example config as /etc/lvdt/lvdtd.toml"
+    settings = load_settings(ROOT / example.group(1), env={})
+    # Installed as is, it uses the directories the unit creates and the udev link.
+    service = parse_ini(SERVICE)["Service"]
+    assert settings.daemon.socket.parent == Path("/run") / one(service, "RuntimeDirectory")
+    assert settings.daemon.log_dir == Path("/var/lib") / one(service, "StateDirectory")
+    assert settings.device.port == "/dev/lvdt-adc"
+    for name in re.findall(r"`(\w+) = ", section):
+        assert name in DeviceSettings.model_fields or name in JointSettings.model_fields, name
