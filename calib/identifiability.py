@@ -60,6 +60,20 @@ def scale_columns(jac: np.ndarray) -> np.ndarray:
     return np.where(norms > 0, norms, 1.0)
 
 
+def scaled_svd(js: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values and ``V^T`` (``(K, K)``) of ``js`` ``(N, K)``.
+
+    A tall matrix is first reduced to its ``(K, K)`` triangular factor (same singular values
+    and V, far cheaper than an SVD that also forms U); a wide one keeps all of ``V``, whose
+    last rows span the null space.
+    """
+    n_eq, k = js.shape
+    if n_eq >= k:
+        js = scipy.linalg.qr(js, mode="r", check_finite=False)[0][:k]
+    _, s, vt = np.linalg.svd(js, full_matrices=True)
+    return s, vt
+
+
 def _unit(u: Unknown) -> str:
     return "rad" if u.is_angle else "mm"
 
@@ -101,8 +115,7 @@ def analyse(
     if k_total == 0:
         return Identifiability(names, np.zeros(0), 0, 1.0, rtol)
     d = scale_columns(jac)
-    # Full V only when there are fewer equations than unknowns (its null rows are needed).
-    _, s, vt = np.linalg.svd(jac / d, full_matrices=jac.shape[0] < k_total)
+    s, vt = scaled_svd(jac / d)
     s_full = np.zeros(k_total)
     s_full[: s.size] = s
     rank = int(np.sum(s_full > rtol * s_full[0])) if s_full[0] > 0 else 0

@@ -18,7 +18,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calib.errors import CalibError
-from calib.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
+from calib.identifiability import (
+    DEFAULT_RTOL,
+    Identifiability,
+    analyse,
+    scale_columns,
+)
 from calib.kinematics import parameter_jacobian, vector_to_model
 from calib.problem import CalibrationProblem, Unknowns
 from calib.robot_model import RobotModel
@@ -124,34 +129,57 @@ class IdentificationResult:
 
 
 def _damped(
-    unknowns: Unknowns, x0: np.ndarray, *, max_iterations: int, damping: float, xtol_mm: float
+    unknowns: Unknowns,
+    x0: np.ndarray,
+    *,
+    max_iterations: int,
+    damping: float,
+    xtol_mm: float,
+    ftol: float = 1e-12,
 ):
-    """Eq. 4 on the scaled Jacobian; returns x, iterations, cost history, converged, message."""
+    """Eq. 4 on the scaled Jacobian; returns x, iterations, cost history, converged, message.
+
+    With unit-norm columns, ``H^T H`` has a unit diagonal, so ``damping`` is lambda relative
+    to it. The normal equations are what Eq. 4 writes; they are safe here because the
+    unidentifiable directions were removed before solving (and lambda bounds the rest).
+    """
     x = x0.copy()
     res, jac = unknowns.residuals(x)
     r, j = res.ravel(), jac.reshape(res.size, -1)
     costs = [0.5 * float(r @ r)]
-    lam_rel = damping
+    lam = damping
+    eye = np.eye(x.size)
     for it in range(1, max_iterations + 1):
         d = scale_columns(j)
-        u, s, vt = np.linalg.svd(j / d, full_matrices=False)
-        lam = lam_rel * s[0] ** 2
-        # Minimise |r + J dx|: dx = -(J^T J + lam I)^-1 J^T r, in scaled coordinates.
-        step_scaled = -vt.T @ ((s / (s**2 + lam)) * (u.T @ r))
+        js = j / d
+        # dx = -(H^T H + lambda I)^-1 H^T r, in scaled coordinates (r = measured - computed).
+        step_scaled = -np.linalg.solve(js.T @ js + lam * eye, js.T @ r)
         step = step_scaled / d
         res_new, jac_new = unknowns.residuals(x + step)
         r_new = res_new.ravel()
         cost_new = 0.5 * float(r_new @ r_new)
-        if cost_new <= costs[-1] or not np.isfinite(costs[-1]):
+        if cost_new <= costs[-1]:
             x, r, j = x + step, r_new, jac_new.reshape(r_new.size, -1)
+            drop = costs[-1] - cost_new
             costs.append(cost_new)
-            lam_rel = max(lam_rel / 10.0, 1e-15)
+            lam = max(lam / 10.0, 1e-15)
             if np.linalg.norm(step_scaled) <= xtol_mm:
                 return x, it, costs, True, f"step below {xtol_mm:g} mm after {it} iterations"
+            if drop <= ftol * cost_new:
+                return (
+                    x,
+                    it,
+                    costs,
+                    True,
+                    f"cost settled (relative change {ftol:g}) after {it} iterations",
+                )
+        elif cost_new - costs[-1] <= ftol * costs[-1]:
+            # Worse only by rounding: the minimum is reached.
+            return x, it, costs, True, f"cost settled at rounding level after {it} iterations"
         else:
-            lam_rel *= 10.0
-            if lam_rel > 1e6:
-                return x, it, costs, True, "no step lowers the cost further (local minimum)"
+            lam *= 10.0
+            if lam > 1e6:
+                return x, it, costs, False, "no step lowers the cost (lambda above 1e6)"
     return x, max_iterations, costs, False, f"not converged in {max_iterations} iterations"
 
 
@@ -193,9 +221,11 @@ def _covariance(jac: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, float]:
     dof = n_eq - k
     sigma2 = float(res @ res) / dof if dof > 0 else float("nan")
     d = scale_columns(jac)
-    _, s, vt = np.linalg.svd(jac / d, full_matrices=False)
-    s_inv2 = np.where(s > DEFAULT_RTOL * s[0], 1.0 / s**2, 0.0) if s.size else s
-    cov_scaled = (vt.T * s_inv2) @ vt
+    js = jac / d
+    # (H^T H)^-1 of the scaled, already reduced Jacobian; eigh guards a near-singular rest.
+    lam, vec = np.linalg.eigh(js.T @ js)
+    lam_inv = np.where(lam > 1e-14 * lam.max(), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
+    cov_scaled = (vec * lam_inv) @ vec.T
     return sigma2 * cov_scaled / np.outer(d, d), float(np.sqrt(sigma2))
 
 

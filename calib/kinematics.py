@@ -116,18 +116,22 @@ def _trans(x: float, y: float, z: float) -> np.ndarray:
     return t
 
 
-def _rz_tz(angle: np.ndarray, d: float) -> np.ndarray:
-    """``(m, 4, 4)`` stack of ``Rz(angle) Tz(d)``."""
-    c, s = np.cos(angle), np.sin(angle)
-    t = np.zeros(angle.shape + (4, 4))
-    t[..., 0, 0] = c
-    t[..., 0, 1] = -s
-    t[..., 1, 0] = s
-    t[..., 1, 1] = c
-    t[..., 2, 2] = 1.0
-    t[..., 2, 3] = d
-    t[..., 3, 3] = 1.0
-    return t
+def _times_const(frames: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """``frames @ k`` for a stack ``(m, 4, 4)`` and one ``(4, 4)``, as one 2D BLAS product."""
+    m = frames.shape[0]
+    return (frames.reshape(m * 4, 4) @ k).reshape(m, 4, 4)
+
+
+def _times_rz_tz(frames: np.ndarray, angle: np.ndarray, d: float) -> np.ndarray:
+    """``frames @ Rz(angle) Tz(d)`` per pose, column by column (no 4x4 products)."""
+    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    x, y, z = frames[:, :, 0], frames[:, :, 1], frames[:, :, 2]
+    out = np.empty_like(frames)
+    out[:, :, 0] = x * c + y * s
+    out[:, :, 1] = y * c - x * s
+    out[:, :, 2] = z
+    out[:, :, 3] = z * d + frames[:, :, 3]
+    return out
 
 
 def _chain(p: np.ndarray, q: np.ndarray):
@@ -141,9 +145,9 @@ def _chain(p: np.ndarray, q: np.ndarray):
     for i in range(n):
         alpha, a, beta, b, theta, d = p[_NF * i : _NF * (i + 1)]
         before = frame
-        after_a = before @ (_rx(alpha) @ _trans(a, 0.0, 0.0))
-        before_z = after_a @ (_ry(beta) @ _trans(0.0, b, 0.0))
-        frame = before_z @ _rz_tz(q[:, i] + theta, d)
+        after_a = _times_const(before, _rx(alpha) @ _trans(a, 0.0, 0.0))
+        before_z = _times_const(after_a, _ry(beta) @ _trans(0.0, b, 0.0))
+        frame = _times_rz_tz(before_z, q[:, i] + theta, d)
         yield before, after_a, frame
 
 
