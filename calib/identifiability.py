@@ -91,6 +91,15 @@ def _message(items: Sequence[Unknown], coeffs: dict[int, float]) -> str:
             both_d = a.name.rstrip("0123456789") == "d" == b.name.rstrip("0123456789")
             how = "act along parallel axes" if both_d else "have the same effect on these data"
             return f"{a.description} and {b.description} {how}: only their {what} is identifiable"
+    frames = {items[i].name.split(".")[0] for i in idx}
+    if len(frames) == 1 and all(items[i].frame is not None for i in idx):
+        frame = frames.pop()
+        if any(items[i].is_angle for i in idx):
+            return (
+                f"a rotation of {frame} (about an axis through the points it measured, e.g. "
+                "the line through two seats) leaves every reading unchanged: it is not "
+                "identifiable"
+            )
     biggest = max(abs(c) for c in coeffs.values())
     change = ", ".join(
         f"{items[i].description} {coeffs[i] / biggest:+.3g} {_unit(items[i])}" for i in idx

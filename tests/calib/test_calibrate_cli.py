@@ -158,3 +158,71 @@ def test_include_flagged_uses_every_capture(logs):
     cal, _, _, _ = logs
     assert problem_from_logs([cal], ha06_nominal()).n_captures == 39
     assert problem_from_logs([cal], ha06_nominal(), include_flagged=True).n_captures == 40
+
+
+def _plate_log(path, seats, sim, *, m_per_seat=12):
+    """Single-point captures at the seats of plate P1 (pose unknown), via the log writer."""
+    from calib.kinematics import forward_points
+    from calib.robot_model import ha06_real
+    from calib.stations import rpy_matrix
+    from lvdt_daemon.capture_log import Plate
+
+    plate_xyz, plate_rpy = np.array([1200.0, -250.0, 420.0]), np.array([3.0, -2.0, 25.0])
+    rot = rpy_matrix(np.deg2rad(plate_rpy))
+    rng = np.random.default_rng(5)
+    stations = {f"seat{k}": Station(plate="P1", seat_mm=list(seat)) for k, seat in enumerate(seats)}
+    guess = Plate(xyz_mm=list(plate_xyz + [2.0, 1.0, -1.5]), rpy_deg=list(plate_rpy + 1.0))
+    header = Header(mode="single_point", stations=stations, plates={"P1": guess})
+    with CaptureLogWriter(path, header) as writer:
+        cid = 0
+        for k, seat in enumerate(seats):
+            target = np.tile(rot @ np.asarray(seat) + plate_xyz, (m_per_seat, 1))
+            q = sim.reach(ha06_real(), target, sim.orientations(rng, m_per_seat))
+            assert np.abs(forward_points(ha06_real(), q) - target).max() < 1e-9
+            for qi in q:
+                cid += 1
+                writer.append_capture(Capture(id=cid, station=f"seat{k}",
+                                              joints_deg=list(np.rad2deg(qi)), xyz_mm=[0, 0, 0]))
+    return plate_xyz, plate_rpy
+
+
+def _load_sim():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_sim", Path(__file__).with_name("conftest.py"))
+    sim = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sim)
+    return sim
+
+
+def test_seat_plate_pose_is_identified_from_three_seats(tmp_path):
+    from calib.identify import identify
+    from calib.robot_model import ha06_real
+
+    seats = [(0.0, 0.0, 0.0), (150.0, 0.0, 0.0), (0.0, 120.0, 10.0)]
+    plate_xyz, plate_rpy = _plate_log(tmp_path / "plate.jsonl", seats, _load_sim())
+    problem = problem_from_logs([tmp_path / "plate.jsonl"], ha06_nominal())
+    result = identify(problem)
+    assert not result.identifiability.deficient
+    assert len(result.names) == 20 + 6  # robot + one pose for the plate, not one per seat
+    assert result.accuracy_after.max_mm < 1e-9
+    np.testing.assert_allclose(result.plates["P1"].xyz_mm, plate_xyz, atol=1e-7)
+    np.testing.assert_allclose(result.plates["P1"].rpy_deg, plate_rpy, atol=1e-8)
+    np.testing.assert_allclose(model_to_vector(result.model), model_to_vector(ha06_real()),
+                               atol=1e-8)
+
+
+def test_two_seats_leave_the_rotation_about_their_line_out(tmp_path):
+    from calib.identify import identify
+
+    # The line through the seats misses the plate origin: the invisible rotation about it
+    # mixes the plate's roll with a translation.
+    seats = [(20.0, 30.0, 0.0), (170.0, 30.0, 0.0)]
+    _plate_log(tmp_path / "two.jsonl", seats, _load_sim())
+    result = identify(problem_from_logs([tmp_path / "two.jsonl"], ha06_nominal()))
+    ident = result.identifiability
+    assert ident.rank == len(ident.names) - 1
+    assert ident.messages[0].startswith("a rotation of plate P1"), ident.messages
+    assert set(ident.directions[0]) >= {"plate P1.roll", "plate P1.y", "plate P1.z"}
+    assert result.accuracy_after.max_mm < 1e-9
