@@ -124,7 +124,11 @@ def analyse(
     if k_total == 0:
         return Identifiability(names, np.zeros(0), 0, 1.0, rtol)
     d = scale_columns(jac)
-    s, vt = scaled_svd(jac / d)
+    js = jac / d
+    # A column whose effect is rounding noise (below 1e-9 mm RMS per unit) would be blown up
+    # to unit norm by the scaling; it is a parameter with no effect, so zero it.
+    js[:, np.linalg.norm(jac, axis=0) <= 1e-9 * np.sqrt(jac.shape[0])] = 0.0
+    s, vt = scaled_svd(js)
     s_full = np.zeros(k_total)
     s_full[: s.size] = s
     rank = int(np.sum(s_full > rtol * s_full[0])) if s_full[0] > 0 else 0

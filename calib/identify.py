@@ -305,6 +305,8 @@ def identify(
             + " (allow reduction, or fix these parameters in the model's free lists)"
         )
     unknowns = Unknowns(problem, exclude=ident.removed) if ident.deficient else full
+    if unknowns.size == 0:
+        raise CalibError("the data cannot identify any unknown: " + "; ".join(ident.messages))
     x0 = unknowns.start()
     if method == "damped":
         x, iterations, costs, converged, message = _damped(

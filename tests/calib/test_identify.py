@@ -1,5 +1,7 @@
 """Identification from simulated HA06 data: recovery, degenerate data, outliers, uncertainty."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -7,7 +9,7 @@ from calib.errors import CalibError
 from calib.identify import held_out_split, identify, validate
 from calib.kinematics import model_to_vector, parameter_names
 from calib.problem import CalibrationProblem
-from calib.robot_model import ha06_nominal
+from calib.robot_model import Tool, ha06_nominal
 from calib.stations import StationPose, rpy_matrix
 
 MODES = ["laser_tracker", "small_displacement", "single_point"]
@@ -115,6 +117,15 @@ def test_poses_with_one_orientation_are_detected(simulated):
     assert len(ident.messages) == len(ident.removed)
     with pytest.raises(CalibError, match="cannot identify"):
         identify(problem, reduce=False)
+
+
+def test_nothing_identifiable_is_an_error_naming_why(simulated):
+    # With the tool point on joint 6's axis, theta6 cannot move it.
+    on_axis = replace(ha06_nominal(), tool=Tool(x_mm=0.0, y_mm=0.0, z_mm=200.0))
+    problem, _ = simulated("laser_tracker", m=10)
+    problem = replace(problem, model=on_axis, free=["theta6"])
+    with pytest.raises(CalibError, match="cannot identify any unknown: theta of joint 6 has no"):
+        identify(problem)
 
 
 def test_too_few_poses_are_detected_and_named(simulated):
