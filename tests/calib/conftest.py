@@ -52,12 +52,16 @@ def simulate(
     real: RobotModel | None = None,
     nominal: RobotModel | None = None,
     spread_deg: float = 35.0,
+    station: tuple | None = None,
 ) -> tuple[CalibrationProblem, RobotModel]:
-    """A noise-free problem in ``mode`` from the real HA06, and the true model."""
+    """A noise-free problem in ``mode`` from the real HA06, and the true model.
+
+    ``station``: the true ``(xyz_mm, rpy_deg)`` of station S1 (default ``station_truth()``).
+    """
     real = real or ha06_real()
     nominal = nominal or ha06_nominal()
     rng = np.random.default_rng(seed)
-    xyz_true, rpy_true = station_truth()
+    xyz_true, rpy_true = station or station_truth()
     rot = rpy_matrix(np.deg2rad(rpy_true))
     q0 = orientations(rng, m, spread_deg)
     if mode == "laser_tracker":

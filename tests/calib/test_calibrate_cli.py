@@ -143,6 +143,17 @@ def test_nan_and_unknown_station_name_file_and_line(tmp_path, logs):
     assert code == 1 and f"{unknown}:5" in output and "S9" in output
 
 
+def test_a_log_in_radians_is_refused_naming_the_header_line(tmp_path, logs):
+    cal, _, _, _ = logs
+    lines = cal.read_text().splitlines()
+    header = json.loads(lines[0])
+    header["joint_units"] = "rad"
+    rad = tmp_path / "rad.jsonl"
+    rad.write_text("\n".join([json.dumps(header), *lines[1:]]) + "\n")
+    code, output = run("calibrate", rad, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and f"{rad}:1" in output and "joint_units" in output
+
+
 def test_no_reduce_lists_what_cannot_be_identified(tmp_path, logs):
     cal, _, _, _ = logs
     code, output = run(

@@ -203,3 +203,23 @@ def test_bad_problems_are_calib_errors():
     with pytest.raises(CalibError, match="nothing to identify"):
         identify(CalibrationProblem(model, np.zeros((2, 6)), np.zeros((2, 3)), "S1", st, free=[]))
     assert rpy_matrix(np.zeros(3)).shape == (3, 3)
+
+
+def test_several_stations_share_the_robot_parameters(simulated):
+    """Two placements of the sensor (two unknown stations) calibrate one robot."""
+    a, real = simulated("small_displacement", known=False, m=25, seed=1)
+    b, _ = simulated("small_displacement", known=False, m=25, seed=2,
+                     station=((1000.0, 350.0, 700.0), (0.0, 5.0, -30.0)))
+    both = CalibrationProblem(
+        a.model, np.vstack([a.q_rad, b.q_rad]), np.vstack([a.xyz_mm, b.xyz_mm]),
+        ["S1"] * 25 + ["S2"] * 25, {"S1": a.stations["S1"], "S2": b.stations["S1"]},
+        mode="small_displacement",
+    )
+    result = identify(both)
+    assert len(result.names) == 20 + 3 + 3
+    assert result.accuracy_after.max_mm < 1e-9
+    np.testing.assert_allclose(model_to_vector(result.model), model_to_vector(real), atol=1e-8)
+    np.testing.assert_allclose(result.stations["S2"].xyz_mm, (1000.0, 350.0, 700.0), atol=1e-8)
+    # Two placements see the robot better than either alone.
+    alone = identify(a).identifiability.condition_number
+    assert result.identifiability.condition_number < alone
