@@ -6,8 +6,9 @@ returns one ``IdentificationResult`` with the calibrated model, the station pose
 convergence, residuals before/after, outliers and the parameter covariance.
 
 The damped method is the seed paper's Eq. 4, ``dp = (H^T H + lambda I)^-1 H^T dX``, applied
-to the column-scaled Jacobian through its SVD, with lambda adapted as in Levenberg-Marquardt
-(raised when a step does not lower the cost, lowered when it does).
+to the Jacobian with unit-norm columns (so millimetres and radians are comparable), with
+lambda adapted as in Levenberg-Marquardt (raised when a step does not lower the cost,
+lowered when it does).
 """
 
 from __future__ import annotations
@@ -18,12 +19,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from calib.errors import CalibError
-from calib.identifiability import (
-    DEFAULT_RTOL,
-    Identifiability,
-    analyse,
-    scale_columns,
-)
+from calib.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
 from calib.kinematics import parameter_jacobian, vector_to_model
 from calib.problem import CalibrationProblem, Unknowns
 from calib.robot_model import RobotModel
@@ -241,8 +237,8 @@ def find_outliers(
     if e.size < 4:
         return np.zeros(e.shape, bool)
     sigma = np.median(e) / _MEDIAN_NORM_3D
-    # A 3D normal vector's norm beyond `threshold` sigmas is rare (chi with 3 dof).
-    return (e > threshold * sigma * np.sqrt(3.0)) & (e > floor_mm)
+    # The norm of a 3D normal vector beyond 5 sigmas has odds of about 1e-5 (chi, 3 dof).
+    return (e > threshold * sigma) & (e > floor_mm)
 
 
 def _stations_from(unknowns: Unknowns, poses: np.ndarray):
