@@ -119,5 +119,26 @@ def plan(
     typer.echo(f"\nWrote {json_path} and {csv_path}")
 
 
+def demo(
+    *,
+    poses: Annotated[int, typer.Option("--poses", help="Poses to plan and capture.", min=1)] = 30,
+    serial: Annotated[
+        bool,
+        typer.Option("--serial", help="Serial frames on a pty instead of CAN on a virtual bus."),
+    ] = False,
+    out: Annotated[
+        Path, typer.Option("--out", help="Folder for the plan, log, report and robot file.")
+    ] = Path("lvdt-demo"),
+    seed: Annotated[int, typer.Option("--seed", help="Random seed of the simulated cell.")] = 0,
+) -> None:
+    """The simulated cell end to end: plan, capture through the daemon, calibrate, validate."""
+    from lvdt_daemon.cli.demo import DemoSettings, format_demo_result, run_demo
+
+    settings = DemoSettings(out_dir=out, n_poses=poses, serial=serial, seed=seed)
+    result = run_demo(settings, say=typer.echo)
+    typer.echo(format_demo_result(result, settings))
+
+
 def register(app: typer.Typer) -> None:
     app.command("plan")(plan)
+    app.command("demo")(demo)
