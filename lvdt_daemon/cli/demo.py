@@ -87,6 +87,7 @@ class DemoResult:
     validation_before_mm: tuple[float, float]  # mean, max over the validation poses
     validation_after_mm: tuple[float, float]
     calibration_after_mm: tuple[float, float]
+    predicted_mm: tuple[float, float]  # the plan's noise-only prediction (mean, max)
     parameter_rows: list[tuple[str, str, float, float, float, float]] = field(default_factory=list)
     station_rows: list[tuple[str, str, float, float, float]] = field(default_factory=list)
     moves: int = 0
@@ -350,6 +351,7 @@ def run_demo(settings: DemoSettings, *, say: Callable[[str], None] = lambda _: N
         station_dof="pose",
         n_candidates=settings.n_candidates,
         orientation_range_deg=settings.orientation_range_deg,
+        sigma_mm=settings.repeatability_mm,
         seed=settings.seed,
     )
     plan_paths = write_plan(planned.plan, out / "plan")
@@ -465,6 +467,7 @@ def run_demo(settings: DemoSettings, *, say: Callable[[str], None] = lambda _: N
         validation_before_mm=(validation.before.mean_mm, validation.before.max_mm),
         validation_after_mm=(validation.after.mean_mm, validation.after.max_mm),
         calibration_after_mm=(result.accuracy_after.mean_mm, result.accuracy_after.max_mm),
+        predicted_mm=(planned.chosen.validation_mean_mm, planned.chosen.validation_max_mm),
         parameter_rows=_parameter_rows(result, nominal, real),
         station_rows=_station_rows(result, guess, true),
         moves=robot.moves,
@@ -489,7 +492,9 @@ def format_demo_result(result: DemoResult, settings: DemoSettings) -> str:
         "(tool point vs the real robot):",
         f"  nominal model     mean {vb[0]:8.3f} mm   max {vb[1]:8.3f} mm",
         f"  calibrated model  mean {va[0]:8.3f} mm   max {va[1]:8.3f} mm",
-        f"  (residual at the captures after calibration: mean {ca[0]:.4f} mm, max {ca[1]:.4f} mm)",
+        f"  (the plan predicted, from the {settings.repeatability_mm:g} mm noise alone: "
+        f"RMS {result.predicted_mm[0]:.3f} mm, max {result.predicted_mm[1]:.3f} mm;",
+        f"   residual at the captures after calibration: mean {ca[0]:.4f} mm, max {ca[1]:.4f} mm)",
         "",
         "Identified robot parameters (error = true - model):",
         f"  {'param':<8}{'unit':<5}{'nominal':>10}{'true':>10}{'identified':>12}"

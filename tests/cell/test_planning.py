@@ -7,6 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from calib.errors import CalibError
+from calib.identify import identify
 from calib.ik import joint_limits_rad
 from calib.kinematics import forward_points
 from calib.planning import (
@@ -16,9 +17,11 @@ from calib.planning import (
     observability,
     plan_poses,
     planning_problem,
+    predicted_validation_error,
     to_station,
 )
-from calib.robot_model import ha06_nominal
+from calib.problem import CalibrationProblem
+from calib.robot_model import ha06_nominal, ha06_real
 from calib.stations import StationPose
 from lvdt_daemon.plan_file import read_plan
 
@@ -141,3 +144,30 @@ def test_cli_plan_errors_are_one_line_not_a_traceback(tmp_path):
     assert result.exit_code == 2 and "expected 3 numbers" in result.output
     result = CliRunner().invoke(app, [*base, "--station-xyz", "1,2,3", "--robot", "nope.toml"])
     assert result.exit_code == 1 and "nope.toml" in result.output
+
+
+def test_predicted_validation_error_matches_a_monte_carlo_of_the_calibration(nominal):
+    """The report's prediction means something: noise on the planned captures, calibrated by
+    calib.identify, gives validation errors of the predicted size (RMS over trials)."""
+    real, sigma = ha06_real(), 0.018
+    known = StationPose(xyz_mm=STATION.xyz_mm, rpy_deg=STATION.rpy_deg, known=True)
+    result = plan_poses(
+        nominal, known, 24, station_dof="known", n_candidates=300, sigma_mm=sigma, seed=8
+    )
+    q = np.radians(result.plan.joints_deg_array())
+    q_val = np.radians(np.random.default_rng(1).uniform(-60, 60, (20, 6)))
+    exact = to_station(known, forward_points(real, q))
+    rng = np.random.default_rng(2)
+    squared = []
+    for _ in range(20):
+        problem = CalibrationProblem(
+            real, q, exact + rng.normal(0.0, sigma, exact.shape), "S1", {"S1": known}
+        )
+        found = identify(problem).model
+        err = forward_points(found, q_val) - forward_points(real, q_val)
+        squared.append(np.sum(err**2, axis=1))
+    problem = planning_problem(real, q, exact, known, station_dof="known")
+    blocks, unknowns = identification_blocks(problem)
+    predicted = predicted_validation_error(real, blocks, unknowns, q_val, sigma_mm=sigma)
+    ratio = np.sqrt(np.mean(squared)) / np.sqrt(np.mean(predicted**2))
+    assert 0.7 < ratio < 1.4, ratio
