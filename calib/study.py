@@ -570,75 +570,33 @@ def sensitivity(
 SD, LT = SMALL_DISPLACEMENT, LASER_TRACKER
 
 
+_UNKNOWN_POSE = {"station_known": False, "identify_rotation": True}
+#: The set-ups beyond the paper: label, device, Setup fields.
+BEYOND_SETUPS: tuple[tuple[str, str, dict], ...] = (
+    ("laser tracker, known frame", LT, {}),
+    ("laser tracker, frame identified", LT, _UNKNOWN_POSE),
+    ("SD, 1 station known", SD, {}),
+    ("SD, 1 station, position identified", SD, {"station_known": False, "guess_error_deg": 0.0}),
+    ("SD, 1 station, pose identified", SD, _UNKNOWN_POSE),
+    ("SD, 4 stations, poses identified", SD, {"n_stations": 4, **_UNKNOWN_POSE}),
+    ("SD, plate 3 seats, plate identified", SD, {"plate_seats": 3, "station_known": False}),
+    ("SD, plate 6 seats, plate identified", SD, {"plate_seats": 6, "station_known": False}),
+    ("SD, 1 station, pose identified, planned", SD, {"planned": True, **_UNKNOWN_POSE}),
+)
+
+
 def beyond_setups(pose_counts: Sequence[int] = (50, 100, 200, 400)) -> list[Setup]:
-    """(a) station pose unknown, (b) K stations, (c) plate with K seats, at each pose count;
-    laser-tracker references (tracker pose known, and identified) at each count."""
-    s = SIGMA_SENSOR_MM
-    out = []
-    for n in pose_counts:
-        out += [
-            Setup("laser tracker, known frame", LT, s, n_poses=n),
-            Setup(
-                "laser tracker, frame identified",
-                LT,
-                s,
-                n_poses=n,
-                station_known=False,
-                identify_rotation=True,
-            ),
-            Setup("SD, 1 station known", SD, s, n_poses=n),
-            Setup(
-                "SD, 1 station, position identified",
-                SD,
-                s,
-                n_poses=n,
-                station_known=False,
-                guess_error_deg=0.0,
-            ),
-            Setup(
-                "SD, 1 station, pose identified",
-                SD,
-                s,
-                n_poses=n,
-                station_known=False,
-                identify_rotation=True,
-            ),
-            Setup(
-                "SD, 4 stations, poses identified",
-                SD,
-                s,
-                n_poses=n,
-                n_stations=4,
-                station_known=False,
-                identify_rotation=True,
-            ),
-            Setup(
-                "SD, plate 3 seats, plate identified",
-                SD,
-                s,
-                n_poses=n,
-                plate_seats=3,
-                station_known=False,
-            ),
-            Setup(
-                "SD, plate 6 seats, plate identified",
-                SD,
-                s,
-                n_poses=n,
-                plate_seats=6,
-                station_known=False,
-            ),
-            Setup(
-                "SD, 1 station, pose identified, planned",
-                SD,
-                s,
-                n_poses=n,
-                station_known=False,
-                identify_rotation=True,
-                planned=True,
-            ),
-        ]
-    return out
+    """Every :data:`BEYOND_SETUPS` entry at each pose count: (a) station pose identified,
+    (b) K stations, (c) a plate with K seats, (d) planned poses, and the laser references.
+
+    "position identified" holds the sensor's axes exactly aligned with the base (a fixture
+    that squares them); every other unknown frame is identified in position and rotation.
+    """
+    return [
+        Setup(label, mode, SIGMA_SENSOR_MM, n_poses=n, **fields)
+        for n in pose_counts
+        for label, mode, fields in BEYOND_SETUPS
+    ]
 
 
 @dataclass

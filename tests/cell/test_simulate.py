@@ -17,6 +17,7 @@ from calib.simulate import (
     place_station,
     place_tracker,
     single_point_data,
+    small_displacement_at,
     small_displacement_data,
     workspace_configurations,
 )
@@ -167,3 +168,14 @@ def test_noise_free_data_lets_identification_recover_the_real_robot(station):
     q_val = workspace_configurations(REAL, 30, rng=rng)
     error = forward_points(result.model, q_val) - forward_points(REAL, q_val)
     assert np.max(np.linalg.norm(error, axis=1)) < 1e-5
+
+
+def test_readings_at_given_poses_refuse_a_ball_outside_the_cube(station):
+    rng = np.random.default_rng(7)
+    q_ref = np.array([station.q_ref_rad])
+    inside = small_displacement_at(REAL, station, q_ref, sigma_mm=0.0, rng=rng)
+    np.testing.assert_allclose(inside.xyz_mm, 0.0, atol=1e-9)
+    # Joint 2 turned by 0.01 rad swings the ball ~ 10 mm: the sensor would be out of range.
+    moved = q_ref + np.array([[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]])
+    with pytest.raises(CalibError, match=r"station S1: 1 of 2 poses put the real ball outside"):
+        small_displacement_at(REAL, station, np.vstack([q_ref, moved]), rng=rng)
