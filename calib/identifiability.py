@@ -17,6 +17,8 @@ import scipy.linalg
 from calib.problem import Unknown
 
 DEFAULT_RTOL = 1e-8
+# Below this relative singular value the Gram-matrix shortcut is not trusted (see analyse).
+GRAM_SAFE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,24 @@ def _message(items: Sequence[Unknown], coeffs: dict[int, float]) -> str:
     )
 
 
+def _pivots(null: np.ndarray) -> np.ndarray:
+    """One unknown per null direction to hold fixed: greedy pivoted Gram-Schmidt on the rows.
+
+    The unknown with the largest share of what remains is taken; near ties (rounding) go to
+    the later unknown, so of a parallel pair the later joint's parameter is dropped.
+    """
+    rest = null.T.copy()  # (k, K): column c is unknown c's share of each null direction
+    pivots: list[int] = []
+    for _ in range(null.shape[1]):
+        norms = np.linalg.norm(rest, axis=0)
+        norms[pivots] = -1.0
+        c = int(np.flatnonzero(norms >= norms.max() * (1.0 - 1e-6))[-1])
+        pivots.append(c)
+        q = rest[:, c] / norms[c]
+        rest -= np.outer(q, q @ rest)
+    return np.array(pivots)
+
+
 def analyse(
     jac: np.ndarray, items: Sequence[Unknown], *, rtol: float = DEFAULT_RTOL
 ) -> Identifiability:
@@ -128,6 +148,15 @@ def analyse(
     # A column whose effect is rounding noise (below 1e-9 mm RMS per unit) would be blown up
     # to unit norm by the scaling; it is a parameter with no effect, so zero it.
     js[:, np.linalg.norm(jac, axis=0) <= 1e-9 * np.sqrt(jac.shape[0])] = 0.0
+    if js.shape[0] >= k_total:
+        # Fast path: the Gram matrix's eigenvalues are the squared singular values, exact to
+        # about 1e-7 * s_max; when every one is well above that (and the rank cut-off), the
+        # data identify everything and no factorisation of the tall Jacobian is needed.
+        lam = np.linalg.eigvalsh(js.T @ js)[::-1]
+        s_gram = np.sqrt(np.clip(lam, 0.0, None))
+        if s_gram[-1] > max(GRAM_SAFE, 10.0 * rtol) * s_gram[0]:
+            cond = float(s_gram[0] / s_gram[-1])
+            return Identifiability(names, s_gram, k_total, cond, rtol)
     s, vt = scaled_svd(js)
     s_full = np.zeros(k_total)
     s_full[: s.size] = s
@@ -136,8 +165,7 @@ def analyse(
     if rank == k_total:
         return Identifiability(names, s_full, rank, cond, rtol)
     null = vt[rank:].T  # (K, k) basis of the directions the data cannot see (scaled units)
-    _, _, piv = scipy.linalg.qr(null.T[:, ::-1], pivoting=True)
-    pivots = k_total - 1 - piv[: null.shape[1]]
+    pivots = _pivots(null)
     basis = null @ np.linalg.inv(null[pivots])  # each column: 1 at its pivot, 0 at others
     messages, directions = [], []
     for j in np.argsort(pivots):

@@ -124,6 +124,19 @@ class IdentificationResult:
         return np.sqrt(np.einsum("mik,kl,mil->m", jac, cov, jac))
 
 
+@dataclass
+class _Solution:
+    """A solver's answer: unknowns, convergence, and residuals ``(m, 3)`` + Jacobian there."""
+
+    x: np.ndarray
+    iterations: int
+    costs: list[float]
+    converged: bool
+    message: str
+    res: np.ndarray
+    jac: np.ndarray
+
+
 def _damped(
     unknowns: Unknowns,
     x0: np.ndarray,
@@ -132,56 +145,54 @@ def _damped(
     damping: float,
     xtol_mm: float,
     ftol: float = 1e-12,
-):
-    """Eq. 4 on the scaled Jacobian; returns x, iterations, cost history, converged, message.
+    start: tuple[np.ndarray, np.ndarray] | None = None,
+) -> _Solution:
+    """Eq. 4 on the scaled Jacobian, from ``x0`` (``start``: its residuals and Jacobian).
 
     With unit-norm columns, ``H^T H`` has a unit diagonal, so ``damping`` is lambda relative
     to it. The normal equations are what Eq. 4 writes; they are safe here because the
     unidentifiable directions were removed before solving (and lambda bounds the rest).
     """
     x = x0.copy()
-    res, jac = unknowns.residuals(x)
-    r, j = res.ravel(), jac.reshape(res.size, -1)
-    costs = [0.5 * float(r @ r)]
+    res, jac = start if start is not None else unknowns.residuals(x)
+    costs = [0.5 * float(res.ravel() @ res.ravel())]
     lam = damping
     eye = np.eye(x.size)
+
+    def done(it: int, converged: bool, message: str) -> _Solution:
+        return _Solution(x, it, costs, converged, message, res, jac)
+
     for it in range(1, max_iterations + 1):
+        r, j = res.ravel(), jac.reshape(res.size, -1)
         d = scale_columns(j)
         js = j / d
         # dx = -(H^T H + lambda I)^-1 H^T r, in scaled coordinates (r = measured - computed).
         step_scaled = -np.linalg.solve(js.T @ js + lam * eye, js.T @ r)
         step = step_scaled / d
         res_new, jac_new = unknowns.residuals(x + step)
-        r_new = res_new.ravel()
-        cost_new = 0.5 * float(r_new @ r_new)
+        cost_new = 0.5 * float(res_new.ravel() @ res_new.ravel())
         if cost_new <= costs[-1]:
-            x, r, j = x + step, r_new, jac_new.reshape(r_new.size, -1)
+            x, res, jac = x + step, res_new, jac_new
             drop = costs[-1] - cost_new
             costs.append(cost_new)
             lam = max(lam / 10.0, 1e-15)
             if np.linalg.norm(step_scaled) <= xtol_mm:
-                return x, it, costs, True, f"step below {xtol_mm:g} mm after {it} iterations"
+                return done(it, True, f"step below {xtol_mm:g} mm after {it} iterations")
             if drop <= ftol * cost_new:
-                return (
-                    x,
-                    it,
-                    costs,
-                    True,
-                    f"cost settled (relative change {ftol:g}) after {it} iterations",
-                )
+                return done(it, True, f"cost settled (relative {ftol:g}) after {it} iterations")
         elif cost_new - costs[-1] <= ftol * costs[-1]:
             # Worse only by rounding: the minimum is reached.
-            return x, it, costs, True, f"cost settled at rounding level after {it} iterations"
+            return done(it, True, f"cost settled at rounding level after {it} iterations")
         else:
             lam *= 10.0
             if lam > 1e6:
-                return x, it, costs, False, "no step lowers the cost (lambda above 1e6)"
-    return x, max_iterations, costs, False, f"not converged in {max_iterations} iterations"
+                return done(it, False, "no step lowers the cost (lambda above 1e6)")
+    return done(max_iterations, False, f"not converged in {max_iterations} iterations")
 
 
 def _scipy(
     unknowns: Unknowns, x0: np.ndarray, *, loss: str, f_scale: float, max_iterations: int, jac: str
-):
+) -> _Solution:
     from scipy.optimize import least_squares
 
     def fun(x):
@@ -191,8 +202,8 @@ def _scipy(
         res, j = unknowns.residuals(x)
         return j.reshape(res.size, -1)
 
-    _, j0 = unknowns.residuals(x0)
-    x_scale = 1.0 / scale_columns(j0.reshape(-1, x0.size))
+    res0, j0 = unknowns.residuals(x0)
+    x_scale = 1.0 / scale_columns(j0.reshape(res0.size, -1))
     sol = least_squares(
         fun,
         x0,
@@ -206,9 +217,11 @@ def _scipy(
         gtol=1e-12,
         max_nfev=max_iterations * 10 if jac == "analytic" else None,
     )
-    r0 = fun(x0)
-    costs = [0.5 * float(r0 @ r0), 0.5 * float(sol.fun @ sol.fun)]
-    return sol.x, int(sol.nfev), costs, bool(sol.status > 0), str(sol.message)
+    res, jac_end = unknowns.residuals(sol.x)
+    costs = [0.5 * float(res0.ravel() @ res0.ravel()), 0.5 * float(res.ravel() @ res.ravel())]
+    return _Solution(
+        sol.x, int(sol.nfev), costs, bool(sol.status > 0), str(sol.message), res, jac_end
+    )
 
 
 def _covariance(jac: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, float]:
@@ -305,11 +318,16 @@ def identify(
         raise CalibError("the data cannot identify any unknown: " + "; ".join(ident.messages))
     x0 = unknowns.start()
     if method == "damped":
-        x, iterations, costs, converged, message = _damped(
-            unknowns, x0, max_iterations=max_iterations, damping=damping, xtol_mm=xtol_mm
+        sol = _damped(
+            unknowns,
+            x0,
+            max_iterations=max_iterations,
+            damping=damping,
+            xtol_mm=xtol_mm,
+            start=None if ident.deficient else (res0, jac0),
         )
     else:
-        x, iterations, costs, converged, message = _scipy(
+        sol = _scipy(
             unknowns,
             x0,
             loss=loss,
@@ -317,7 +335,7 @@ def identify(
             max_iterations=max_iterations,
             jac=scipy_jac,
         )
-    res, jac = unknowns.residuals(x)
+    x, res, jac = sol.x, sol.res, sol.jac
     cov, sigma = _covariance(jac.reshape(res.size, -1), res.ravel())
     outliers = find_outliers(res, threshold=outlier_threshold)
     outlier_ids = [problem.capture_ids[i] for i in np.flatnonzero(outliers)]
@@ -366,10 +384,10 @@ def identify(
         identifiability=ident,
         method=method,
         loss=loss,
-        iterations=iterations,
-        cost_history=costs,
-        converged=converged,
-        message=message,
+        iterations=sol.iterations,
+        cost_history=sol.costs,
+        converged=sol.converged,
+        message=sol.message,
         residuals_before_mm=res0,
         residuals_after_mm=res,
         capture_ids=list(problem.capture_ids),

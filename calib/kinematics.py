@@ -173,33 +173,45 @@ def forward_points(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> 
     return last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
 
 
-def _jacobians(model: RobotModel, q: np.ndarray, pv: np.ndarray, *, params: bool):
-    """Tool point ``(m, 3)`` and its Jacobian w.r.t. parameters ``(m, 3, P)`` or joints."""
-    m, n = q.shape
-    links = list(_chain(pv, q))
-    last = links[-1][2]
-    point = last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
-    if not params:
-        jac = np.empty((m, 3, n))
-        for i, (_, _, frame) in enumerate(links):
-            z, o = frame[:, :3, 2], frame[:, :3, 3]
-            jac[:, :, i] = _cross(z, point - (o - pv[_NF * i + _I_D] * z))
-        return point, jac
-    jac = np.empty((m, 3, pv.size))
+def _parameter_columns(pv: np.ndarray, links, point: np.ndarray, columns: np.ndarray):
+    """``(m, 3, len(columns))``: the parameter Jacobian's columns ``columns``, in that order."""
+    m = point.shape[0]
+    jac = np.empty((m, 3, columns.size))
+    where = {int(c): k for k, c in enumerate(columns)}
     for i, (before, after_a, frame) in enumerate(links):
         col = _NF * i
-        x, o_prev = before[:, :3, 0], before[:, :3, 3]
-        y, o_a = after_a[:, :3, 1], after_a[:, :3, 3]
+        wanted = [f for f in range(_NF) if col + f in where]
+        if not wanted:
+            continue
         z = frame[:, :3, 2]
-        o_z = frame[:, :3, 3] - pv[col + _I_D] * z  # origin where Rz(q+theta) acts
-        jac[:, :, col + _I_ALPHA] = _cross(x, point - o_prev)
-        jac[:, :, col + _I_A] = x
-        jac[:, :, col + _I_BETA] = _cross(y, point - o_a)
-        jac[:, :, col + _I_B] = y
-        jac[:, :, col + _I_THETA] = _cross(z, point - o_z)
-        jac[:, :, col + _I_D] = z
-    jac[:, :, -3:] = last[:, :3, :3]
-    return point, jac
+        for f in wanted:
+            out = where[col + f]
+            if f == _I_ALPHA:  # Rx(alpha) about x of frame i-1, through its origin
+                jac[:, :, out] = _cross(before[:, :3, 0], point - before[:, :3, 3])
+            elif f == _I_A:
+                jac[:, :, out] = before[:, :3, 0]
+            elif f == _I_BETA:  # Ry(beta) about y after Rx Tx, through that origin
+                jac[:, :, out] = _cross(after_a[:, :3, 1], point - after_a[:, :3, 3])
+            elif f == _I_B:
+                jac[:, :, out] = after_a[:, :3, 1]
+            elif f == _I_THETA:  # Rz about z of frame i, through the origin before Tz(d)
+                o_z = frame[:, :3, 3] - pv[col + _I_D] * z
+                jac[:, :, out] = _cross(z, point - o_z)
+            else:
+                jac[:, :, out] = z
+    last = links[-1][2]
+    for t in range(3):
+        if pv.size - 3 + t in where:
+            jac[:, :, where[pv.size - 3 + t]] = last[:, :3, t]
+    return jac
+
+
+def _walk(model: RobotModel, q_rad, p):
+    q = _check_q(model, q_rad)
+    pv = _params(model, p)
+    links = list(_chain(pv, q))
+    last = links[-1][2]
+    return pv, links, last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
 
 
 def parameter_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
@@ -208,12 +220,20 @@ def parameter_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None)
 
 
 def points_and_parameter_jacobian(
-    model: RobotModel, q_rad, *, p: np.ndarray | None = None
+    model: RobotModel, q_rad, *, p: np.ndarray | None = None, columns=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Tool points ``(m, 3)`` mm and ``parameter_jacobian`` ``(m, 3, P)`` from one chain walk."""
-    return _jacobians(model, _check_q(model, q_rad), _params(model, p), params=True)
+    """Tool points ``(m, 3)`` mm and the parameter Jacobian from one chain walk.
+
+    ``columns``: parameter indices to return (in that order), ``(m, 3, len(columns))``;
+    None returns all, ``(m, 3, P)``. Asking only for the free parameters saves work.
+    """
+    pv, links, point = _walk(model, q_rad, p)
+    cols = np.arange(pv.size) if columns is None else np.asarray(columns, dtype=int)
+    return point, _parameter_columns(pv, links, point, cols)
 
 
 def joint_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
     """``(m, 3, n)``: d(tool point, mm)/d(q, rad) for ``q_rad`` ``(m, n)`` (for IK)."""
-    return _jacobians(model, _check_q(model, q_rad), _params(model, p), params=False)[1]
+    pv, links, point = _walk(model, q_rad, p)
+    # d/dq_i is d/dtheta_i: the same rotation about joint i's z axis.
+    return _parameter_columns(pv, links, point, _NF * np.arange(len(links)) + _I_THETA)

@@ -221,7 +221,9 @@ class Unknowns:
         """Residuals ``(m, 3)`` mm (``station * xyz - fk(q)``) and, if asked, d/dx ``(m, 3, K)``."""
         prob = self.problem
         p, poses = self.split(x)
-        points, jac_fk = points_and_parameter_jacobian(prob.model, prob.q_rad, p=p)
+        points, jac_fk = points_and_parameter_jacobian(
+            prob.model, prob.q_rad, p=p, columns=self.robot_cols if jacobian else ()
+        )
         measured = np.empty_like(points)
         for f in np.unique(self.capture_frame):
             rows = self.capture_frame == f
@@ -230,7 +232,7 @@ class Unknowns:
         if not jacobian:
             return res, None
         jac = np.zeros(res.shape + (self.size,))
-        jac[:, :, : self.n_robot] = -jac_fk[:, :, self.robot_cols]
+        jac[:, :, : self.n_robot] = -jac_fk
         by_frame: dict[int, np.ndarray] = {}
         for j, (f, k) in enumerate(self.frame_slots):
             rows = self.capture_frame == f
