@@ -133,6 +133,8 @@ def calibrate(
         identify_rotation=identify_rotation,
     )
     held_out = None
+    if validate_logs and holdout:
+        raise CalibError("give --validate LOG or --holdout FRACTION, not both")
     if validate_logs:
         held_out = problem_from_logs(
             validate_logs, nominal, include_flagged=include_flagged, free=[],

@@ -102,6 +102,9 @@ def test_holdout_split_and_json(tmp_path, logs):
     assert code == 0, output
     data = json.loads(output)
     assert data["captures"] + data["accuracy"]["validation"]["after"]["n"] == 39
+    code, output = run("calibrate", cal, "--robot", "ha06", "--out", tmp_path / "c.toml",
+                       "--holdout", "0.25", "--validate", cal)
+    assert code == 1 and "not both" in output
 
 
 def test_too_few_captures_joint_mismatch_and_mixed_modes_are_one_line_errors(tmp_path, logs):
