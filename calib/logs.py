@@ -105,8 +105,12 @@ def problem_from_logs(
             _merge("plate", plates, plate_origin, pid, pose, path)
         for sid, st in log.stations.items():
             _merge("station", stations, origin, sid, _station_pose(st), path)
+        if head.robot and not model.name.lower().startswith(head.robot.lower()):
+            warnings.append(f"{path}: the log is for robot {head.robot!r}, the model is "
+                            f"{model.name!r}")
         lines = _capture_lines(path)
         skipped = 0
+        nonzero = 0
         for cap in log.captures:
             where = f"{path}:{lines.get(cap.id, '?')}"
             if cap.flags and not include_flagged:
@@ -120,11 +124,15 @@ def problem_from_logs(
             values = [*cap.joints_deg, *cap.xyz_mm]
             if not np.all(np.isfinite(values)):
                 raise CalibError(f"{where}: capture {cap.id} has a value that is not finite")
+            nonzero += head.mode == "single_point" and any(v != 0 for v in cap.xyz_mm)
             q_deg.append(list(cap.joints_deg))
             xyz.append(list(cap.xyz_mm))
             station_ids.append(cap.station)
             capture_ids.append(cap.id)
             sources.append(where)
+        if nonzero:
+            warnings.append(f"{path}: {nonzero} single_point capture(s) have a non-zero xyz "
+                            "(used as given)")
         if skipped:
             warnings.append(
                 f"{path}: skipped {skipped} flagged capture(s) (include them with "

@@ -174,6 +174,16 @@ def test_include_flagged_uses_every_capture(logs):
     assert problem_from_logs([cal], ha06_nominal(), include_flagged=True).n_captures == 40
 
 
+def test_loading_warns_about_another_robot_and_nonzero_single_point(tmp_path, logs):
+    from dataclasses import replace
+
+    _, _, _, problem = logs
+    odd = write_log(tmp_path / "sp.jsonl", problem, mode="single_point")
+    warnings = problem_from_logs([odd], replace(ha06_nominal(), name="KR6")).warnings
+    assert any("for robot 'HA06', the model is 'KR6'" in w for w in warnings)
+    assert any("40 single_point capture(s) have a non-zero xyz" in w for w in warnings)
+
+
 def _plate_log(path, seats, sim, *, m_per_seat=12):
     """Single-point captures at the seats of plate P1 (pose unknown), via the log writer."""
     from calib.kinematics import forward_points
