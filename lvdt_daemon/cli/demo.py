@@ -386,6 +386,9 @@ def run_demo(settings: DemoSettings, *, say: Callable[[str], None] = lambda _: N
     try:
         daemon.start()
         _wait_connected(client)
+        if client.status()["session"] is not None:
+            # resumed from an earlier run that was killed: its captures are another cell's
+            client.session_close()
         say(f"Daemon up on {daemon_settings.daemon.socket}; simulated ADC: {link}")
         walk = GuidedWalk(client, robot, nominal, guess, step_deg=settings.step_deg)
         q_taught = operator_jog_into_sensor(robot, planned.candidates.reference_q_rad, rng)
