@@ -231,10 +231,12 @@ def _covariance(jac: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, float]:
     sigma2 = float(res @ res) / dof if dof > 0 else float("nan")
     d = scale_columns(jac)
     js = jac / d
-    # (H^T H)^-1 of the scaled, already reduced Jacobian; eigh guards a near-singular rest.
-    lam, vec = np.linalg.eigh(js.T @ js)
-    lam_inv = np.where(lam > 1e-14 * lam.max(), 1.0 / np.where(lam > 0, lam, 1.0), 0.0)
-    cov_scaled = (vec * lam_inv) @ vec.T
+    # (H^T H)^-1 of the scaled, already reduced Jacobian. (A plain inverse: LAPACK's
+    # eigen-solvers thread badly on small matrices and took ~10 ms here under load.)
+    try:
+        cov_scaled = np.linalg.inv(js.T @ js)
+    except np.linalg.LinAlgError:
+        cov_scaled = np.linalg.pinv(js.T @ js, hermitian=True)
     return sigma2 * cov_scaled / np.outer(d, d), float(np.sqrt(sigma2))
 
 
