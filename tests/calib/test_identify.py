@@ -4,10 +4,19 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from calib.errors import CalibError
 from calib.identify import held_out_split, identify, validate
-from calib.kinematics import model_to_vector, parameter_names
+from calib.kinematics import (
+    forward_points,
+    free_mask,
+    model_to_vector,
+    parameter_is_angle,
+    parameter_names,
+    vector_to_model,
+)
 from calib.problem import CalibrationProblem
 from calib.robot_model import Tool, ha06_nominal
 from calib.stations import StationPose, rpy_matrix
@@ -223,3 +232,27 @@ def test_several_stations_share_the_robot_parameters(simulated):
     # Two placements see the robot better than either alone.
     alone = identify(a).identifiability.condition_number
     assert result.identifiability.condition_number < alone
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_injected_errors_are_recovered_from_noise_free_data(seed):
+    """Any small error on the free parameters, and a tracker pose guessed centimetres and
+    degrees off, is recovered exactly (the property the method rests on)."""
+    rng = np.random.default_rng(seed)
+    nominal = ha06_nominal()
+    free = free_mask(nominal)
+    scale = np.where(parameter_is_angle(nominal), np.deg2rad(0.5), 2.0)
+    truth = model_to_vector(nominal) + np.where(free, rng.normal(0, 1, free.size) * scale, 0)
+    real = vector_to_model(nominal, truth)
+    q = np.deg2rad(rng.uniform(-120, 120, (40, 6)))
+    xyz_t, rpy_t = rng.uniform(-2000, 2000, 3), rng.uniform(-60, 60, 3)
+    xyz = (forward_points(real, q) - xyz_t) @ rpy_matrix(np.deg2rad(rpy_t))
+    guess = StationPose(xyz_mm=xyz_t + rng.uniform(-30, 30, 3),
+                        rpy_deg=rpy_t + rng.uniform(-3, 3, 3), known=False)
+    problem = CalibrationProblem(nominal, q, xyz, "T", {"T": guess}, mode="laser_tracker",
+                                 identify_rotation=True)
+    result = identify(problem)
+    assert result.converged, result.message
+    np.testing.assert_allclose(model_to_vector(result.model), truth, atol=1e-8)
+    np.testing.assert_allclose(result.stations["T"].xyz_mm, xyz_t, atol=1e-7)
