@@ -20,7 +20,8 @@ For a robot model and the approximate pose of a station (the sensor) in the robo
    sigma_min^2 / sigma_max) and D (log det of the information matrix H^T H).
 4. Selection (:func:`detmax_select`): a DETMAX-style exchange (Mitchell 1974) that maximises
    D: add the candidate that raises det most, drop the member whose loss is smallest, until the
-   dropped one is the one just added; a few random starts.
+   dropped one is the one just added; a few random starts. With ``criterion="O4"`` the
+   D-optimal set is then refined by the same exchange on O4 (:func:`o4_exchange`).
 5. A report (:func:`plan_poses`, :func:`format_plan_report`): the indices and the predicted
    validation uncertainty (measurement noise propagated through the linearised least squares
    to the tool point at validation configurations across the workspace,
@@ -49,6 +50,8 @@ from lvdt_daemon.plan_file import Plan, PlannedPose
 
 #: What calibration identifies of the station, by how well its pose is known.
 STATION_DOF = ("known", "position", "pose")
+#: Which index the exchange maximises (O1 is a monotone function of D for a fixed N).
+CRITERIA = ("D", "O1", "O4")
 
 JOINT_ROUND_DEG = 1e-4  # joints in the plan are rounded to what a controller job accepts
 _RIDGE = 1e-9  # relative ridge that keeps a random start's information matrix invertible
@@ -317,6 +320,38 @@ def detmax_select(
     return np.sort(best) if best is not None else rng.choice(k, size=n, replace=False)
 
 
+def _o4(infos: np.ndarray) -> np.ndarray:
+    """O4 of information matrices ``(B, P, P)``: lambda_min / sqrt(lambda_max) (unscaled by m)."""
+    ev = np.linalg.eigvalsh(infos)
+    return np.where(ev[:, 0] > 0.0, ev[:, 0] / np.sqrt(np.maximum(ev[:, -1], 1e-300)), 0.0)
+
+
+def o4_exchange(
+    scaled_blocks: np.ndarray, chosen: np.ndarray, *, max_exchanges: int | None = None
+) -> np.ndarray:
+    """Improve the set ``chosen`` ``(n,)`` for O4 by the same add-then-drop exchange.
+
+    Each exchange adds the candidate that gives the enlarged set the largest O4, then drops
+    the member whose removal leaves the largest O4; the set's O4 never decreases. Stops when
+    the one dropped is the one just added. Returns the sorted indices.
+    """
+    chosen = np.asarray(chosen, dtype=int)
+    n = chosen.size
+    outer = np.einsum("kip,kiq->kpq", scaled_blocks, scaled_blocks)  # (K, P, P)
+    for _ in range(max_exchanges if max_exchanges is not None else 20 * n):
+        info = outer[chosen].sum(axis=0)
+        gain = _o4(info + outer)
+        gain[chosen] = -np.inf
+        add = int(np.argmax(gain))
+        enlarged = np.append(chosen, add)
+        loss = _o4(info + outer[add] - outer[enlarged])
+        drop = int(np.argmax(loss))
+        if drop == n:
+            break
+        chosen = np.delete(enlarged, drop)
+    return np.sort(chosen)
+
+
 def predicted_validation_error(
     model: RobotModel,
     blocks: np.ndarray,
@@ -395,16 +430,21 @@ def plan_poses(
     reference_q_rad=None,
     sigma_mm: float = 0.018,
     n_validation: int = 30,
+    criterion: str = "D",
     seed: int = 0,
 ) -> PlanResult:
     """Plan ``n_poses`` poses for one station; see the module doc for the steps.
 
     ``sigma_mm``: the sensor's noise per axis (the seed paper's 0.018 mm) for the predicted
     validation error at ``n_validation`` configurations across the workspace.
+    ``criterion``: ``"D"`` (or the equivalent ``"O1"``): DETMAX; ``"O4"``: the D-optimal set
+    then improved for O4 by :func:`o4_exchange`.
     The plan's poses are ordered as a short tour from the reference configuration.
     """
     if n_poses < 1:
         raise CalibError(f"number of poses must be at least 1, got {n_poses}")
+    if criterion not in CRITERIA:
+        raise CalibError(f"criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
     rng = np.random.default_rng(seed)
     candidates = generate_candidates(
         model,
@@ -431,6 +471,8 @@ def plan_poses(
         blocks, unknowns = identification_blocks(problem, exclude=seen.removed)
     scaled = blocks / scale_columns(blocks.reshape(-1, unknowns.size))
     chosen = detmax_select(scaled, n_poses, rng=rng)
+    if criterion == "O4":
+        chosen = o4_exchange(scaled, chosen)
     random_set = np.sort(rng.choice(len(scaled), size=n_poses, replace=False))
     q_validation = workspace_configurations(model, n_validation, rng=rng)
 
@@ -470,6 +512,7 @@ def plan_poses(
         n_validation=n_validation,
         settings={
             "station_dof": station_dof,
+            "criterion": criterion,
             "n_candidates": n_candidates,
             "cube_mm": cube_mm,
             "margin_mm": margin_mm,
@@ -503,7 +546,7 @@ def format_plan_report(result: PlanResult) -> str:
             else ""
         ),
         "",
-        f"{'':34}{'chosen (DETMAX)':>18}{'random, same size':>20}",
+        f"{'':34}{'chosen (DETMAX ' + s.get('criterion', 'D') + ')':>18}{'random, same size':>20}",
     ]
     rows = [
         ("O1 (geometric mean sigma/sqrt m)", "O1", "{:.4g}"),

@@ -82,6 +82,9 @@ def plan(
     sigma_mm: Annotated[
         float, typer.Option("--sigma-mm", help="Sensor noise per axis for the prediction, mm.")
     ] = 0.018,
+    criterion: Annotated[
+        str, typer.Option("--criterion", help="Index the exchange maximises: D, O1 or O4.")
+    ] = "D",
     seed: Annotated[int, typer.Option("--seed", help="Random seed.")] = 0,
 ) -> None:
     """Plan poses for a station: ball inside the cube, best observability (DETMAX)."""
@@ -112,6 +115,7 @@ def plan(
         orientation_range_deg=orientation_range_deg,
         reference_q_rad=reference,
         sigma_mm=sigma_mm,
+        criterion=criterion,
         seed=seed,
     )
     json_path, csv_path = write_plan(result.plan, out)

@@ -118,6 +118,15 @@ def test_planned_set_is_better_than_a_random_one_of_the_same_size(nominal, stati
     assert plan.index["D"] == pytest.approx(chosen.index.D)
 
 
+def test_o4_criterion_refines_the_d_optimal_set_for_o4(nominal):
+    by_d = plan_poses(nominal, STATION, 20, n_candidates=300, seed=6)
+    by_o4 = plan_poses(nominal, STATION, 20, n_candidates=300, seed=6, criterion="O4")
+    assert by_o4.chosen.index.O4 >= by_d.chosen.index.O4
+    assert by_o4.chosen.index.O4 > by_o4.random.index.O4
+    with pytest.raises(CalibError, match="criterion"):
+        plan_poses(nominal, STATION, 20, n_candidates=50, criterion="A")
+
+
 def test_cli_plan_writes_both_files_and_reports_the_comparison(tmp_path):
     from lvdt_daemon.cli.app import app
 
@@ -126,7 +135,7 @@ def test_cli_plan_writes_both_files_and_reports_the_comparison(tmp_path):
     args += ["-n", "20", "--out", str(out), "--candidates", "200"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
-    assert "chosen (DETMAX)" in result.output and "predicted validation error" in result.output
+    assert "chosen (DETMAX D)" in result.output and "predicted validation error" in result.output
     for suffix in (".json", ".csv"):
         plan = read_plan(out.with_suffix(suffix))
         assert len(plan.poses) == 20 and plan.station == "S1"
