@@ -239,50 +239,187 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"provenance value {v!r} cannot be written to TOML")
 
 
-def robot_model_to_toml(model: RobotModel, *, provenance: Mapping[str, Any] | None = None) -> str:
-    """The file text for ``model``: the spec's structure, provenance first (comments + table).
+_PROV_BEGIN = "# --- provenance (written by lvdt-calib) ---"
+_PROV_END = "# --- end of provenance ---"
 
-    ``provenance`` (flat mapping of str to str/number/bool/list) replaces the model's own.
-    """
-    prov = dict(model.provenance if provenance is None else provenance)
-    lines: list[str] = []
-    if prov:
-        lines.append("# Calibrated robot model written by lvdt-calib.")
-        lines += [f"# {k}: {v}" for k, v in prov.items() if not isinstance(v, dict)]
+
+def _provenance_lines(prov: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    """(comment block for the top of the file, ``[provenance]`` table lines)."""
+    items = [(k, v) for k, v in prov.items() if not isinstance(v, dict)]
+    if not items:
+        return [], []
+    comments = [_PROV_BEGIN, *(f"# {k}: {v}" for k, v in items), _PROV_END, ""]
+    table = ["[provenance]", *(f"{k} = {_toml_value(v)}" for k, v in items), ""]
+    return comments, table
+
+
+def _section_values(model: RobotModel, section: tuple[str, int]) -> dict[str, str]:
+    """TOML value text of every key of a ``("link", i)`` or ``("tool", 0)`` table."""
+    if section[0] == "tool":
+        t = model.tool
+        return {"x_mm": _fmt(t.x_mm), "y_mm": _fmt(t.y_mm), "z_mm": _fmt(t.z_mm),
+                "free": _toml_value(list(t.free))}
+    link = model.links[section[1]]
+    values = {key: _fmt(link.value(name)) for name, key in LINK_KEYS.items()}
+    values["q_min_deg"] = _fmt(link.q_min_deg)
+    values["q_max_deg"] = _fmt(link.q_max_deg)
+    values["free"] = _toml_value(list(link.free))
+    return values
+
+
+def _plain_toml(model: RobotModel, prov: Mapping[str, Any]) -> str:
+    comments, table = _provenance_lines(prov)
+    lines = comments + [
+        f'format = "{FORMAT}"', f"version = {VERSION}", f"name = {_toml_value(model.name)}", ""
+    ]
+    lines += table
+    sections = [("link", i) for i in range(model.n_joints)] + [("tool", 0)]
+    for sec in sections:
+        lines.append(f"[[link]]  # joint {sec[1] + 1}" if sec[0] == "link" else "[tool]")
+        lines += [f"{k} = {v}" for k, v in _section_values(model, sec).items()]
         lines.append("")
-    lines += [f'format = "{FORMAT}"', f"version = {VERSION}", f"name = {_toml_value(model.name)}"]
-    if prov:
-        lines += ["", "[provenance]"]
-        lines += [f"{k} = {_toml_value(v)}" for k, v in prov.items() if not isinstance(v, dict)]
-    for i, link in enumerate(model.links, start=1):
-        lines += ["", f"[[link]]  # joint {i}"]
-        lines += [f"{key} = {_fmt(link.value(name))}" for name, key in LINK_KEYS.items()]
-        lines += [f"q_min_deg = {_fmt(link.q_min_deg)}", f"q_max_deg = {_fmt(link.q_max_deg)}"]
-        lines.append(f"free = {_toml_value(list(link.free))}")
-    t = model.tool
-    lines += ["", "[tool]", f"x_mm = {_fmt(t.x_mm)}", f"y_mm = {_fmt(t.y_mm)}"]
-    lines += [f"z_mm = {_fmt(t.z_mm)}", f"free = {_toml_value(list(t.free))}", ""]
     return "\n".join(lines)
 
 
+def _templated_toml(model: RobotModel, prov: Mapping[str, Any], template: str) -> str:
+    """``template`` (a model file's text) with ``model``'s values put in place.
+
+    Comments, key order and layout are kept; keys the template omits are added (after the
+    table's last key) only where the value differs from the default; an old provenance
+    block and ``[provenance]`` table are replaced by the new ones.
+    """
+    out: list[str] = []
+    section: tuple[str, int] | None = None  # None: top level
+    n_links = -1
+    seen: dict[tuple[str, int], set[str]] = {}
+    last_key_at: dict[tuple[str, int], int] = {}
+    skipping_prov_block = skipping_prov_table = False
+    comments, table = _provenance_lines(prov)
+    table_inserted = False
+    lines = template.splitlines()
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        stripped = line.strip()
+        i += 1
+        if stripped == _PROV_BEGIN:
+            skipping_prov_block = True
+            continue
+        if skipping_prov_block:
+            skipping_prov_block = stripped != _PROV_END
+            if not skipping_prov_block and i < len(lines) and not lines[i].strip():
+                i += 1  # the blank line after the block
+            continue
+        if stripped.startswith("["):
+            skipping_prov_table = stripped.startswith("[provenance]")
+            if not table_inserted and table:
+                out += table
+                table_inserted = True
+            if skipping_prov_table:
+                continue
+            if stripped.startswith("[[link]]"):
+                n_links += 1
+                section = ("link", n_links)
+            elif stripped.startswith("[tool]"):
+                section = ("tool", 0)
+            else:
+                raise ValueError(f"unexpected table {stripped!r}")
+            if section[0] == "link" and n_links >= model.n_joints:
+                raise ValueError("the template has more links than the model")
+            seen[section] = set()
+            last_key_at[section] = len(out)
+            out.append(line)
+            continue
+        if skipping_prov_table:
+            continue
+        key, eq, rest = line.partition("=")
+        key = key.strip()
+        if section is None or not eq or key.startswith("#"):
+            out.append(line)
+            continue
+        values = _section_values(model, section)
+        if key not in values:
+            raise ValueError(f"unexpected key {key!r}")
+        if rest.strip().startswith("[") and "]" not in rest:  # a multi-line free list
+            while i < len(lines) and "]" not in lines[i]:
+                i += 1
+            rest = lines[i] if i < len(lines) else "]"
+            i += 1
+        comment = rest[rest.index("]") + 1 :] if "]" in rest else rest
+        comment = comment[comment.index("#") :] if "#" in comment else ""
+        indent = line[: len(line) - len(line.lstrip())]
+        out.append(f"{indent}{key} = {values[key]}" + (f"  {comment}" if comment else ""))
+        seen[section].add(key)
+        last_key_at[section] = len(out) - 1
+    if n_links != model.n_joints - 1 or ("tool", 0) not in seen:
+        raise ValueError("the template's tables do not match the model")
+    defaults = {**_section_values(RobotModel("", (Link(),), Tool()), ("link", 0)),
+                **_section_values(RobotModel("", (Link(),), Tool()), ("tool", 0))}
+    for sec in sorted(last_key_at, key=last_key_at.get, reverse=True):
+        missing = [
+            f"{k} = {v}" for k, v in _section_values(model, sec).items()
+            if k not in seen[sec] and v != defaults.get(k)
+        ]
+        out[last_key_at[sec] + 1 : last_key_at[sec] + 1] = missing
+    return "\n".join(comments + out) + "\n"
+
+
+def robot_model_to_toml(
+    model: RobotModel,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    template: str | None = None,
+) -> str:
+    """The file text for ``model``, provenance first (a comment block and a table).
+
+    ``provenance`` (flat mapping of str to str/number/bool/list) replaces the model's own.
+    ``template``: the text of the file the model came from (the nominal model), whose
+    comments and layout are kept so the two files diff cleanly; without one (or if it does
+    not fit the model) the spec's plain layout is written.
+    """
+    prov = dict(model.provenance if provenance is None else provenance)
+    if template is not None:
+        try:
+            text = _templated_toml(model, prov, template)
+            back = parse_robot_model(text)
+            if back.links == model.links and back.tool == model.tool:
+                return text
+        except (ValueError, CalibError):
+            pass  # the template does not fit this model: write the plain layout
+    return _plain_toml(model, prov)
+
+
 def save_robot_model(
-    model: RobotModel, path: str | Path, *, provenance: Mapping[str, Any] | None = None
+    model: RobotModel,
+    path: str | Path,
+    *,
+    provenance: Mapping[str, Any] | None = None,
+    template: str | Path | None = None,
 ) -> Path:
     """Write ``model`` to ``path`` (same format as loaded) and return the path.
 
     ``provenance`` records where a calibrated model came from (e.g. ``source_logs``,
     ``residual_rms_mm``); ``written`` (UTC time) is added when it is given without one.
+    ``template``: the nominal model's file (path) or text, whose comments and layout the
+    written file keeps.
     """
     if provenance is not None and "written" not in provenance:
         provenance = {"written": datetime.now(UTC).isoformat(timespec="seconds"), **provenance}
+    if isinstance(template, Path):
+        template = template.read_text(encoding="utf-8")
     path = Path(path)
-    path.write_text(robot_model_to_toml(model, provenance=provenance), encoding="utf-8")
+    text = robot_model_to_toml(model, provenance=provenance, template=template)
+    path.write_text(text, encoding="utf-8")
     return path
 
 
+def shipped_text(name: str) -> str:
+    """The text of a shipped model file in ``calib/data`` (e.g. ``"ha06_nominal.toml"``)."""
+    return (resources.files("calib") / "data" / name).read_text(encoding="utf-8")
+
+
 def _shipped(name: str) -> RobotModel:
-    ref = resources.files("calib") / "data" / name
-    return parse_robot_model(ref.read_text(encoding="utf-8"), source=f"calib/data/{name}")
+    return parse_robot_model(shipped_text(name), source=f"calib/data/{name}")
 
 
 def ha06_nominal() -> RobotModel:

@@ -123,7 +123,7 @@ def calibrate(
     from calib.identify import held_out_split, identify, validate
     from calib.logs import problem_from_logs
     from calib.report import json_ready, report_dict, write_report
-    from calib.robot_model import save_robot_model
+    from calib.robot_model import save_robot_model, shipped_text
     from lvdt_daemon.cli.cell_cmds import load_robot
 
     nominal = load_robot(robot)
@@ -167,7 +167,9 @@ def calibrate(
         ]
         provenance["validation_mean_mm"] = validation.after.mean_mm
         provenance["validation_max_mm"] = validation.after.max_mm
-    written = save_robot_model(result.model, out, provenance=provenance)
+    # Keep the nominal file's comments and layout, so the two files diff cleanly.
+    template = Path(robot) if Path(robot).exists() else shipped_text("ha06_nominal.toml")
+    written = save_robot_model(result.model, out, provenance=provenance, template=template)
     sources = [str(p) for p in logs]
     files = (
         write_report(result, report, validation=validation, sources=sources)

@@ -71,6 +71,7 @@ def test_calibrate_end_to_end(tmp_path, logs):
     for text in ("Identified parameters", "calibration", "validation", "rank 23 of 23",
                  "skipped 1 flagged capture", "a of joint 2"):
         assert text in output, text
+    assert "sign typo" in out.read_text()  # the nominal file's comments are kept
     calibrated = load_robot_model(out)
     truth = model_to_vector(real)
     np.testing.assert_allclose(model_to_vector(calibrated), truth, atol=1e-7)

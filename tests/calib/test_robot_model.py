@@ -91,7 +91,7 @@ def test_save_then_load_is_the_same_model_with_provenance_at_the_top(tmp_path):
         real, tmp_path / "cal.toml", provenance={"source_logs": ["a.jsonl"], "rms_mm": 0.0123}
     )
     text = out.read_text()
-    assert text.startswith("# Calibrated robot model")
+    assert text.startswith("# --- provenance (written by lvdt-calib) ---")
     assert text.index("rms_mm") < text.index("[[link]]")
     back = load_robot_model(out)
     assert back.links == real.links and back.tool == real.tool and back.name == real.name
@@ -110,3 +110,42 @@ def test_with_free_checks_field_names():
     assert model.links[1].free == ("d",) and model.tool.free == ("z",)
     with pytest.raises(CalibError, match="joint 2 free"):
         ha06_nominal().with_free({2: ("length",)})
+
+
+def test_save_with_the_nominal_as_template_keeps_its_comments_and_layout(tmp_path):
+    from calib.kinematics import model_to_vector, parameter_names, vector_to_model
+    from calib.robot_model import shipped_text
+
+    nominal = ha06_nominal()
+    p = model_to_vector(nominal)
+    names = parameter_names(nominal)
+    p[names.index("d3")] = 1.25
+    p[names.index("b2")] = 0.5  # a key the nominal file omits
+    calibrated = vector_to_model(nominal, p)
+    template = shipped_text("ha06_nominal.toml")
+    out = save_robot_model(calibrated, tmp_path / "cal.toml", provenance={"rms_mm": 0.01},
+                           template=template)
+    text = out.read_text()
+    assert "sign typo" in text and "ASSUMPTION" in text  # the nominal's comments survive
+    assert text.index("rms_mm") < text.index("Hyundai HA06")  # provenance first
+    back = load_robot_model(out)
+    assert back.links == calibrated.links and back.tool == calibrated.tool
+    # Only the changed lines differ from the nominal file, plus provenance.
+    new_lines = set(text.splitlines()) - set(template.splitlines())
+    assert {"d_mm = 1.25", "b_mm = 0.5"} <= new_lines
+    assert all(
+        line in ("d_mm = 1.25", "b_mm = 0.5", "[provenance]", "rms_mm = 0.01", "")
+        or line.startswith(("# ", "written ="))
+        for line in new_lines
+    ), new_lines
+    # Saving again with the calibrated file as template replaces the provenance block.
+    again = save_robot_model(back, tmp_path / "again.toml", provenance={"rms_mm": 0.02},
+                             template=out)
+    assert again.read_text().count("[provenance]") == 1
+    assert "rms_mm = 0.02" in again.read_text() and "rms_mm = 0.01" not in again.read_text()
+
+
+def test_a_template_that_does_not_fit_falls_back_to_the_plain_layout(tmp_path):
+    out = save_robot_model(ha06_nominal(), tmp_path / "m.toml", template=MINIMAL)
+    assert load_robot_model(out).links == ha06_nominal().links
+    assert "two-link" not in out.read_text()
