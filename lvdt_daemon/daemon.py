@@ -150,6 +150,9 @@ class Daemon:
 
         self.server = IpcServer(self)
         self.server.start()
+        # READY as soon as clients can connect, before the device (which may be missing) and
+        # before any STATUS the acquisition thread sends.
+        self.notifier.ready(status=f"listening on {s.daemon.socket}; device connecting")
         self.acquisition = Acquisition(
             self._source_factory,
             self.ring,
@@ -159,7 +162,6 @@ class Daemon:
             device_label=device_label(s) if self.sensor is not None else "device",
         )
         self.acquisition.start()
-        self.notifier.ready(status=f"listening on {s.daemon.socket}; device connecting")
         self._watchdog_thread = threading.Thread(
             target=self._watchdog_loop, name="lvdtd-watchdog", daemon=True
         )

@@ -120,7 +120,10 @@ def pty_daemon(short_dir, pty_adc):
         yield daemon, client, adc, device
 
 
-def log_lines(daemon) -> list[str]:
-    """The open session's log lines (what is on disk now)."""
+def capture_lines(daemon) -> list[str]:
+    """The open session's capture lines as on disk now (events may come and go)."""
     session = daemon.sessions.current
-    return session.path.read_text().splitlines() if session else []
+    if session is None:
+        return []
+    return [line for line in session.path.read_text().splitlines()
+            if line.startswith('{"kind": "capture"')]

@@ -101,6 +101,8 @@ def test_wrong_types(pty_daemon):
     def check(field, value):
         if field == "station" and isinstance(value, str) and 1 <= len(value):
             value = 17  # a string is a valid station name; a number is not
+        if field == "force" and isinstance(value, bool):
+            value = "yes"  # a boolean is valid; a word is not
         request = {"cmd": "capture", "joints_deg": [0.0] * 6, field: value}
         _assert_rejected(daemon, client, json.dumps(request).encode() + b"\n",
                          "invalid capture request", field)

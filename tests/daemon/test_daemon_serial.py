@@ -17,7 +17,7 @@ from lvdt_daemon.client import Client, ClientError
 from tests.daemon.conftest import (
     BALL_MM,
     JOINTS,
-    log_lines,
+    capture_lines,
     make_adc,
     running_daemon,
     settings_for,
@@ -88,10 +88,10 @@ def test_unplug_and_replug_while_watching(pty_daemon):
         for cycle in range(3):
             device.unplug()
             wait_until(lambda: client.status()["state"] == "disconnected", what="disconnect")
-            lines_before = log_lines(daemon)
+            lines_before = capture_lines(daemon)
             with pytest.raises(ClientError, match="sensor disconnected"):
                 client.capture(JOINTS, tag=f"outage-{cycle}")
-            assert log_lines(daemon) == lines_before, "a rejected capture wrote a line"
+            assert capture_lines(daemon) == lines_before, "a rejected capture was written"
             # The daemon keeps serving clients while the device is away.
             assert client.status()["state"] == "disconnected"
             device.replug()
@@ -117,7 +117,7 @@ def test_unplug_and_replug_while_watching(pty_daemon):
 def test_faulted_and_out_of_range_sensor_are_rejected_even_when_forced(pty_daemon):
     daemon, client, adc, _ = pty_daemon
     client.capture(JOINTS)  # opens the session so we can watch its file
-    lines = log_lines(daemon)
+    lines = capture_lines(daemon)
     adc.inject("excitation_fault")
     wait_until(lambda: client.poll()["sample"]["status"] & 0x10, what="the fault")
     for force in (False, True):
@@ -128,7 +128,7 @@ def test_faulted_and_out_of_range_sensor_are_rejected_even_when_forced(pty_daemo
     wait_until(lambda: not client.poll()["sample"]["usable"], what="out of range")
     with pytest.raises(ClientError, match="out of the measuring range on axis x"):
         client.capture(JOINTS, force=True, timeout_s=0.3)
-    assert log_lines(daemon) == lines
+    assert capture_lines(daemon) == lines
     assert client.status()["captures"]["rejected"] == 3
 
 
