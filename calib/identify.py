@@ -73,7 +73,9 @@ class IdentificationResult:
     """What ``identify`` found. Arrays: residuals ``(m, 3)`` mm; covariance ``(K, K)``.
 
     ``estimates`` are in deg/mm; ``x``/``covariance`` in the solver's rad/mm units, in the
-    order of ``names``. ``residuals_*`` are ``station * xyz_measured - fk(q)`` per capture.
+    order of ``names``. ``cost_history`` is ``0.5 |r|^2`` (mm^2) per accepted iteration (start
+    and end only for scipy); ``step_history`` the damped method's step sizes in scaled units.
+    ``residuals_*`` are ``station * xyz_measured - fk(q)`` per capture.
     """
 
     problem: CalibrationProblem
@@ -90,6 +92,7 @@ class IdentificationResult:
     loss: str
     iterations: int
     cost_history: list[float]
+    step_history: list[float]
     converged: bool
     message: str
     residuals_before_mm: np.ndarray
@@ -135,6 +138,7 @@ class _Solution:
     message: str
     res: np.ndarray
     jac: np.ndarray
+    steps: list[float] = field(default_factory=list)
 
 
 def _damped(
@@ -156,11 +160,12 @@ def _damped(
     x = x0.copy()
     res, jac = start if start is not None else unknowns.residuals(x)
     costs = [0.5 * float(res.ravel() @ res.ravel())]
+    steps: list[float] = []  # accepted step sizes in scaled units (mm of residual change)
     lam = damping
     eye = np.eye(x.size)
 
     def done(it: int, converged: bool, message: str) -> _Solution:
-        return _Solution(x, it, costs, converged, message, res, jac)
+        return _Solution(x, it, costs, converged, message, res, jac, steps)
 
     for it in range(1, max_iterations + 1):
         r, j = res.ravel(), jac.reshape(res.size, -1)
@@ -175,6 +180,7 @@ def _damped(
             x, res, jac = x + step, res_new, jac_new
             drop = costs[-1] - cost_new
             costs.append(cost_new)
+            steps.append(float(np.linalg.norm(step_scaled)))
             lam = max(lam / 10.0, 1e-15)
             if np.linalg.norm(step_scaled) <= xtol_mm:
                 return done(it, True, f"step below {xtol_mm:g} mm after {it} iterations")
@@ -388,6 +394,7 @@ def identify(
         loss=loss,
         iterations=sol.iterations,
         cost_history=sol.costs,
+        step_history=sol.steps,
         converged=sol.converged,
         message=sol.message,
         residuals_before_mm=res0,

@@ -65,6 +65,7 @@ def report_dict(
             "iterations": result.iterations,
             "message": result.message,
             "cost_history": [float(c) for c in result.cost_history],
+            "step_history": [float(c) for c in result.step_history],
         },
         "identifiability": result.identifiability.as_dict(),
         "parameters": [

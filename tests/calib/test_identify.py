@@ -77,6 +77,8 @@ def test_noise_free_data_recovers_every_identifiable_parameter(simulated, mode, 
     else:
         assert not result.identifiability.deficient
     assert result.cost_history[-1] < result.cost_history[0]
+    assert len(result.step_history) == len(result.cost_history) - 1
+    assert result.step_history[-1] < 1e-6 < result.step_history[0]
 
 
 @pytest.mark.parametrize("mode", ["laser_tracker", "small_displacement"])
