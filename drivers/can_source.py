@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import errno
 import time
+from itertools import repeat
 from pathlib import Path
 
 import can
+import numpy as np
 
 from drivers.codecs.dbc import DbcCodec
 from drivers.errors import DeviceLost
@@ -16,8 +18,9 @@ from drivers.sensor_model import SensorModel
 from drivers.source import SampleSource
 
 _ERRNO_REASONS = {errno.ENETDOWN: "enetdown", errno.ENODEV: "enodev", errno.ENXIO: "enodev"}
-# Drain at most this many queued messages per read, so one call stays short.
-MAX_BATCH = 1024
+# Drain at most this many queued messages per read: one call stays short, and a batch's
+# Samples are few enough to die young in the garbage collector (1024 measured slower).
+MAX_BATCH = 256
 # A message timestamp further than this from "now" is not on the host's wall clock
 # (some interfaces count from boot); stamp such messages with the receipt time instead.
 _MAX_TIMESTAMP_SKEW_S = 10.0
@@ -96,52 +99,15 @@ class CanSource(SampleSource):
             raise loss
         if self._closed:
             raise DeviceLost(f"{self.description}: source is closed", reason="closed")
-        recv = self._bus.recv
-        decode = self.codec.decode
-        convert = self.sensor.convert
-        recorder = self.raw_recorder
         health = self.health
         bus_off_before = health.bus_off
-        out: list[Sample] = []
         deadline = time.monotonic() + max(timeout, 0.0)
         wait = max(timeout, 0.0)
         while True:
-            try:
-                msg = recv(wait)
-                if msg is None:
-                    return out
-                # One clock pair per batch maps message timestamps onto the monotonic clock.
-                now_wall = time.time()
-                now_mono = time.monotonic_ns()
-                n = 0
-                while msg is not None:
-                    if recorder is not None:
-                        recorder.write_message(msg)
-                    frame = decode(msg)
-                    if frame is not None:
-                        ts = msg.timestamp
-                        if not ts or abs(now_wall - ts) > _MAX_TIMESTAMP_SKEW_S:
-                            ts = now_wall
-                        counts = frame.counts
-                        out.append(
-                            Sample(
-                                frame.seq,
-                                None,
-                                now_mono - int((now_wall - ts) * 1e9),
-                                ts,
-                                counts,
-                                frame.status,
-                                *convert(*counts),
-                            )
-                        )
-                    n += 1
-                    if n >= MAX_BATCH:
-                        break
-                    msg = recv(0.0)
-            except can.CanOperationError as exc:
-                raise self._lost(exc) from None
-            except OSError as exc:
-                raise self._lost(exc) from None
+            messages = self._drain(wait)
+            if not messages:
+                return []
+            out = self._to_samples(messages)
             if health.bus_off != bus_off_before:
                 loss = DeviceLost(f"{self.description}: bus off", reason="bus_off")
                 health.disconnects += 1
@@ -153,7 +119,55 @@ class CanSource(SampleSource):
                 return out
             wait = deadline - time.monotonic()
             if wait <= 0:
-                return out
+                return []
+
+    def _drain(self, timeout: float) -> list[can.Message]:
+        """The first message (waiting up to ``timeout``) and whatever is already queued."""
+        recv = self._bus.recv
+        recorder = self.raw_recorder
+        try:
+            msg = recv(timeout)
+            messages = []
+            while msg is not None:
+                messages.append(msg)
+                if len(messages) >= MAX_BATCH:
+                    break
+                msg = recv(0.0)
+        except (can.CanOperationError, OSError) as exc:
+            raise self._lost(exc) from None
+        if recorder is not None:
+            for m in messages:
+                recorder.write_message(m)
+        return messages
+
+    def _to_samples(self, messages: list[can.Message]) -> list[Sample]:
+        """Decode a batch in numpy (layout, counts -> xyz), then build the Samples."""
+        classify = self.codec.classify
+        batch = [m for m in messages if classify(m)]
+        if not batch:
+            return []
+        counts, seqs, statuses = self.codec.decode_batch([m.data for m in batch])
+        xyz, in_range = self.sensor.counts_to_xyz(counts)
+        # One clock pair per batch maps message timestamps onto the monotonic clock.
+        now_wall = time.time()
+        now_mono = time.monotonic_ns()
+        stamps = [m.timestamp for m in batch]
+        if not stamps[0] or abs(now_wall - stamps[0]) > _MAX_TIMESTAMP_SKEW_S:
+            stamps = [now_wall] * len(batch)  # this interface's clock is not the wall clock
+        mono = (now_mono - (now_wall - np.asarray(stamps)) * 1e9).astype(np.int64).tolist()
+        return list(
+            map(
+                Sample,
+                seqs,
+                repeat(None),
+                mono,
+                stamps,
+                zip(*counts.T.tolist(), strict=True),  # zip builds the tuples in C
+                statuses,
+                zip(*xyz.T.tolist(), strict=True),
+                zip(*in_range.T.tolist(), strict=True),
+            )
+        )
 
     def close(self) -> None:
         if self._closed:

@@ -16,6 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from drivers.codecs.sequence import SequenceTracker
 from drivers.errors import ConfigError
 from drivers.health import HealthCounters
@@ -238,6 +240,64 @@ class DbcCodec:
         raw = self._raw(data)
         return raw if self._phys is None else self._phys(raw)
 
+    def decode_batch(self, payloads: list[bytes]) -> tuple[np.ndarray, list, list]:
+        """Many payloads of exactly ``length`` bytes at once (the CAN source's hot path).
+
+        Returns (counts ``(n, 3)`` int64 or float64, seq list, status list) and updates the
+        sequence-gap and frame counters, exactly as ``decode`` would one by one.
+        """
+        n = len(payloads)
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(n, self.length)
+        if self.length < 8:  # widen to 8 bytes; big-endian fields move up by the padding
+            rows = np.hstack([rows, np.zeros((n, 8 - self.length), dtype=np.uint8)])
+        words_le = rows.view("<u8")[:, 0]
+        words_be = rows.view(">u8")[:, 0]
+        pad_bits = 8 * (8 - self.length)
+        columns = []
+        for role, lay in enumerate(self.layouts):
+            if lay is None:
+                columns.append(None)
+                continue
+            if lay.little_endian:
+                raw = (words_le >> np.uint64(lay.shift)) & np.uint64((1 << lay.length) - 1)
+            else:
+                shift = np.uint64(lay.shift + pad_bits)
+                raw = (words_be >> shift) & np.uint64((1 << lay.length) - 1)
+            raw = raw.astype(np.int64) if lay.length < 64 else raw.view(np.int64)
+            if lay.signed and lay.length < 64:
+                raw = np.where(raw >= 1 << (lay.length - 1), raw - (1 << lay.length), raw)
+            if lay.scale != 1.0 or lay.offset != 0.0:
+                value = raw * lay.scale + lay.offset
+                if role >= 3 or (_integral(lay.scale) and _integral(lay.offset)):
+                    value = value.astype(np.int64)
+                raw = value
+            columns.append(raw)
+        counts = np.stack(columns[:3], axis=1)
+        if columns[3] is not None:
+            seqs = columns[3].tolist()
+            self._seq.update_many(seqs)
+        else:
+            start = self._local_seq
+            seqs = [(start + k) & 0xFFFF for k in range(n)]
+            self._local_seq = (start + n) & 0xFFFF
+        statuses = columns[4].tolist() if columns[4] is not None else [0] * n
+        self.health.frames += n
+        return counts, seqs, statuses
+
+    def classify(self, msg: can.Message) -> bool:
+        """True if ``msg`` is a sample message of the right length for ``decode_batch``;
+        otherwise count it (error frame, bus-off, other ID, short payload) and return False.
+        """
+        if (
+            msg.arbitration_id == self.frame_id
+            and not msg.is_error_frame
+            and msg.is_extended_id == self.is_extended_id
+            and len(msg.data) == self.length
+        ):
+            return True
+        self.decode(msg)  # counts it; a valid sample message always passed the test above
+        return False
+
     def decode(self, msg: can.Message) -> Frame | None:
         """One message -> a Frame, or None (error frame, other ID, short payload) counted.
 
@@ -252,11 +312,9 @@ class DbcCodec:
             self.health.ignored_messages += 1
             return None
         data = msg.data
-        if len(data) != self.length:
-            if len(data) < self.length:
-                self.health.malformed += 1
-                return None
-            data = data[: self.length]
+        if len(data) != self.length:  # the DBC fixes the DLC: anything else is malformed
+            self.health.malformed += 1
+            return None
         c0, c1, c2, seq, status = self.decode_values(data)
         if seq is None:
             seq = self._local_seq

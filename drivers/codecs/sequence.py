@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from drivers.health import HealthCounters
 
 
@@ -29,6 +31,20 @@ class SequenceTracker:
         if step > 1:
             self.health.seq_gaps += step - 1
             self.health.gap_events += 1
+
+    def update_many(self, seqs: list[int]) -> None:
+        """``update`` for each number in order, in one pass."""
+        if not seqs:
+            return
+        chain = seqs if self.last is None else [self.last, *seqs]
+        self.last = seqs[-1]
+        if len(chain) < 2:
+            return
+        steps = np.diff(np.asarray(chain, dtype=np.int64)) % self.modulus
+        gaps = steps[steps > 1]
+        if gaps.size:
+            self.health.seq_gaps += int(gaps.sum() - gaps.size)
+            self.health.gap_events += int(gaps.size)
 
     def reset(self) -> None:
         """Forget the last number (after a reconnect the device may restart its counter)."""

@@ -58,3 +58,19 @@ def _read_samples(source, n: int, *, limit_s: float = 5.0) -> list:
 @pytest.fixture
 def read_samples():
     return _read_samples
+
+
+def _read_until(source, condition, *, limit_s: float = 5.0) -> list:
+    """Samples read until ``condition(source)`` holds (faults injected now reach the reader
+    after whatever the device had already queued); fails after limit_s."""
+    out: list = []
+    deadline = time.monotonic() + limit_s
+    while not condition(source) and time.monotonic() < deadline:
+        out += source.read(0.2)
+    assert condition(source), f"condition not met after {limit_s} s: {source.health}"
+    return out
+
+
+@pytest.fixture
+def read_until():
+    return _read_until

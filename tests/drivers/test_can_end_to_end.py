@@ -63,14 +63,15 @@ class TestVirtualBus:
         assert samples[-1].xyz_mm == pytest.approx(TRUE_XYZ, abs=4 * 2.5 / 131072)
         assert src.health.seq_gaps == 0  # the 4-bit counter wrapped several times
 
-    def test_error_frames_counted_and_bus_off_raises(self, read_samples):
+    def test_error_frames_counted_and_bus_off_raises(self, read_samples, read_until):
         adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.0, 0.0, 0.0))
         with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel):
             with open_can_source(interface=self.interface, channel=self.channel) as src:
                 read_samples(src, 5)
                 adc.inject("error_frame", count=3)
                 adc.inject("garbage", n_bytes=4)
-                read_samples(src, 10)
+                read_until(src, lambda s: s.health.malformed == 1)
+                read_samples(src, 10)  # nothing more is counted afterwards
                 assert src.health.can_error_frames == 3
                 assert src.health.malformed == 1
                 adc.inject("bus_off")
@@ -116,7 +117,9 @@ class TestVirtualBus:
             assert time.process_time() - cpu < 0.1
 
     @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
-    def test_raw_recording_replays_through_can_logreader(self, tmp_path, suffix, read_samples):
+    def test_raw_recording_replays_through_can_logreader(
+        self, tmp_path, suffix, read_samples, read_until
+    ):
         from drivers.codecs.dbc import DbcCodec
 
         adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.5, 0.5, 0.5))
@@ -126,7 +129,8 @@ class TestVirtualBus:
                 recorder = open_raw_recorder(path, kind="can")
                 src.raw_recorder = recorder
                 adc.inject("error_frame")
-                samples = read_samples(src, 20)
+                samples = read_until(src, lambda s: s.health.can_error_frames == 1)
+                samples += read_samples(src, 5)
                 recorder.close()
         codec = DbcCodec()
         frames = [f for msg in can.LogReader(path) if (f := codec.decode(msg)) is not None]

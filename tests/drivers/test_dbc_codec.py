@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import can
@@ -44,18 +45,66 @@ def test_other_layout_hand_written_message():
     assert isinstance(frame.counts[0], int)
 
 
+# (dbc, message, role -> signal): the shipped layout; big-endian scaled; a 6-byte message
+# mixing byte orders and odd widths.
+LAYOUTS = [
+    (None, "LVDT_SAMPLE", None),
+    (OTHER_DBC, "AI_PDO", OTHER_SIGNALS),
+    (
+        OTHER_DBC,
+        "AI_SHORT",
+        {"ch0": "s_x", "ch1": "s_y", "ch2": "s_z", "seq": "s_seq", "status": "s_status"},
+    ),
+]
+
+
+def layout_codec(index: int) -> DbcCodec:
+    dbc, name, signals = LAYOUTS[index]
+    return DbcCodec(dbc, message=name, signals=signals)
+
+
+@functools.cache
+def reference_message(index: int):
+    """cantools' own view of the layout's message (loading a DBC is slow: once each)."""
+    dbc, name, _ = LAYOUTS[index]
+    path = dbc if dbc is not None else default_dbc_path()
+    return cantools.database.load_file(str(path)).get_message_by_name(name)
+
+
+@functools.cache
+def cached_codec(index: int) -> DbcCodec:
+    return layout_codec(index)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.binary(min_size=8, max_size=8))
 def test_fast_decoder_equals_cantools(data):
-    for dbc, name, signals in (
-        (None, "LVDT_SAMPLE", ("ch0_counts", "ch1_counts", "ch2_counts", "seq", "status")),
-        (OTHER_DBC, "AI_PDO", ("ai_x", "ai_y", "ai_z", "counter", "flags")),
-    ):
-        codec = DbcCodec(dbc, message=name, signals=OTHER_SIGNALS if dbc else None)
-        path = dbc if dbc is not None else default_dbc_path()
-        reference = cantools.database.load_file(str(path)).get_message_by_name(name)
-        expected = reference.decode(data, decode_choices=False)
-        assert codec.decode_values(data) == tuple(expected[s] for s in signals)
+    for index in range(len(LAYOUTS)):
+        codec = cached_codec(index)  # decode_values keeps no state
+        reference = reference_message(index)
+        payload = data[: reference.length]
+        expected = reference.decode(payload, decode_choices=False)
+        names = [lay.name for lay in codec.layouts]
+        assert codec.decode_values(payload) == tuple(expected[n] for n in names)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, len(LAYOUTS) - 1), st.lists(st.binary(min_size=8, max_size=8), max_size=40))
+def test_batch_decoder_equals_one_by_one(index, payloads):
+    one, batch = layout_codec(index), layout_codec(index)
+    payloads = [p[: one.length] for p in payloads]
+    frames = [
+        one.decode(
+            can.Message(arbitration_id=one.frame_id, is_extended_id=one.is_extended_id, data=p)
+        )
+        for p in payloads
+    ]
+    if not payloads:
+        return
+    counts, seqs, statuses = batch.decode_batch(payloads)
+    assert [tuple(c) for c in counts.tolist()] == [f.counts for f in frames]
+    assert seqs == [f.seq for f in frames] and statuses == [f.status for f in frames]
+    assert batch.health == one.health  # same frames, sequence gaps and gap events
 
 
 @settings(max_examples=80, deadline=None)

@@ -36,14 +36,15 @@ def test_xyz_recovered_within_the_simulated_noise(protocol, skewed_sensor, read_
     assert src.health.seq_gaps == 0 and src.health.crc_errors == 0
 
 
-def test_wire_faults_show_in_the_health_counters(read_samples):
+def test_wire_faults_show_in_the_health_counters(read_samples, read_until):
     adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.0, 0.0, 0.0))
     with SimulatedPtyDevice(adc) as device, open_serial_source(device.path) as src:
         read_samples(src, 5)
         adc.inject("garbage", n_bytes=50)
         adc.inject("bad_crc", count=2)
         adc.inject("drop", count=3)
-        samples = read_samples(src, 20)
+        samples = read_until(src, lambda s: s.health.seq_gaps >= 5)
+        samples += read_samples(src, 10)  # nothing more is counted afterwards
     health = src.health
     assert health.crc_errors == 2
     assert health.discarded_bytes >= 50 + 2 * 22
@@ -125,7 +126,7 @@ def test_read_timeout_returns_empty_without_spinning(read_samples):
         assert time.process_time() - cpu < 0.1  # blocked in select, not polling
 
 
-def test_raw_recording_replays_to_the_same_frames(tmp_path, read_samples):
+def test_raw_recording_replays_to_the_same_frames(tmp_path, read_samples, read_until):
     from drivers.codecs.binary import BinaryDecoder
 
     adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.1, 0.2, 0.3))
@@ -134,7 +135,8 @@ def test_raw_recording_replays_to_the_same_frames(tmp_path, read_samples):
         with open_raw_recorder(dump, kind="serial") as recorder:
             src.raw_recorder = recorder
             adc.inject("garbage", n_bytes=30)
-            samples = read_samples(src, 20)
+            samples = read_until(src, lambda s: s.health.discarded_bytes >= 30)
+            samples += read_samples(src, 5)
     replay = BinaryDecoder()
     frames = replay.feed(dump.read_bytes()) + replay.finish()
     assert [f.seq for f in frames][: len(samples)] == [s.seq for s in samples]
