@@ -1,4 +1,5 @@
-"""``lvdtctl decode`` (recordings -> samples) and ``lvdtctl simulate-device`` (a fake ADC).
+"""``lvdtctl decode`` (recordings -> samples), ``simulate-device`` (a fake ADC) and
+``fit-sensor`` (a sensor file from counts at known displacements).
 
 Thin wrappers over ``drivers.replay`` and ``drivers.sim``; the drivers are imported inside
 the commands so ``lvdtctl --help`` stays fast.
@@ -7,6 +8,7 @@ the commands so ``lvdtctl --help`` stays fast.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -326,6 +328,57 @@ def simulate_device(
         signal.signal(signal.SIGTERM, previous)
 
 
+FIT_COLUMNS = ("c0", "c1", "c2", "x_mm", "y_mm", "z_mm")
+
+
+def read_fit_points(path: Path):
+    """CSV with columns c0,c1,c2,x_mm,y_mm,z_mm -> (counts (n,3), xyz_mm (n,3)).
+
+    Errors name the file and the line."""
+    import numpy as np
+
+    from drivers.errors import ConfigError
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    reader = csv.DictReader(io.StringIO(text))
+    missing = [c for c in FIT_COLUMNS if c not in (reader.fieldnames or [])]
+    if missing:
+        raise ConfigError(f"{path}:1: missing columns {missing}; need {','.join(FIT_COLUMNS)}")
+    rows = []
+    for row in reader:
+        try:
+            rows.append([float(row[c]) for c in FIT_COLUMNS])
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"{path}:{reader.line_num}: expected numbers in {','.join(FIT_COLUMNS)}"
+            ) from None
+    data = np.asarray(rows, dtype=float).reshape(-1, 6)
+    return data[:, :3], data[:, 3:]
+
+
+def fit_sensor(
+    points: Annotated[
+        Path,
+        typer.Argument(help="CSV of counts at known displacements: c0,c1,c2,x_mm,y_mm,z_mm."),
+    ],
+    *,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Sensor file to write (TOML).")],
+    serial: Annotated[str, typer.Option("--serial", help="The sensor's serial number.")],
+) -> None:
+    """Fit a sensor file (gains, offsets, cross-axis) to counts recorded at known positions."""
+    import datetime
+
+    from drivers.sensor_model import fit_sensor_model
+
+    counts, xyz = read_fit_points(points)
+    model, report = fit_sensor_model(counts, xyz, serial=serial, calibrated=datetime.date.today())
+    model.save(out)
+    typer.echo(f"{out}: {report.summary()} (cross-axis condition {report.condition_number:.3f})")
+
+
 class _BusCloser:
     def __init__(self, bus) -> None:
         self.bus = bus
@@ -337,3 +390,4 @@ class _BusCloser:
 def register(app: typer.Typer) -> None:
     app.command("decode")(decode)
     app.command("simulate-device")(simulate_device)
+    app.command("fit-sensor")(fit_sensor)

@@ -10,6 +10,7 @@ import sys
 import time
 
 import can
+import numpy as np
 import pytest
 import serial
 from typer.testing import CliRunner
@@ -165,3 +166,34 @@ def test_simulate_device_serves_socketcand_to_another_process():
         _finish(proc)
     assert len(samples) >= 20
     assert samples[-1].xyz_mm == pytest.approx((0.0, 2.0, -2.0), abs=1e-4)
+
+
+def test_fit_sensor_writes_a_file_that_reproduces_the_points(tmp_path, skewed_sensor):
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(-2.4, 2.4, (30, 3))
+    counts = np.round(skewed_sensor.xyz_to_counts(xyz))
+    points = tmp_path / "points.csv"
+    lines = ["c0,c1,c2,x_mm,y_mm,z_mm"] + [
+        ",".join(f"{v:.6f}" for v in (*c, *p)) for c, p in zip(counts, xyz, strict=True)
+    ]
+    points.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "fitted.toml"
+    result = run("fit-sensor", str(points), "--out", str(out), "--serial", "LVDT3D-9")
+    assert result.exit_code == 0, result.output
+    assert "30 points, rms residual" in result.stdout
+    fitted = SensorModel.from_file(out)
+    assert fitted.serial == "LVDT3D-9"
+    np.testing.assert_allclose(fitted.counts_to_xyz(counts)[0], xyz, atol=2e-4)
+
+
+def test_fit_sensor_errors_name_file_and_line(tmp_path):
+    points = tmp_path / "points.csv"
+    points.write_text("c0,c1,c2,x_mm,y_mm,z_mm\n1,2,3,0,0,0\n1,2,oops,0,0,0\n")
+    result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
+    assert result.exit_code == 1 and "points.csv:3: expected numbers" in result.stderr
+    points.write_text("a,b\n1,2\n")
+    result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
+    assert result.exit_code == 1 and "points.csv:1: missing columns" in result.stderr
+    points.write_text("c0,c1,c2,x_mm,y_mm,z_mm\n1,2,3,0,0,0\n")
+    result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
+    assert result.exit_code == 1 and "at least 4 non-coplanar" in result.stderr
