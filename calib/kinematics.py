@@ -80,12 +80,10 @@ def vector_to_model(model: RobotModel, p: np.ndarray) -> RobotModel:
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of ``(m, 3)`` arrays (``np.cross`` is slow on small stacks)."""
-    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
-    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
-    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
-    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-    return out
+    """Cross product of ``(3, m)`` stacks of column vectors (``np.cross`` is slow on these)."""
+    return np.stack(
+        [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+    )
 
 
 def _check_q(model: RobotModel, q_rad) -> np.ndarray:
@@ -116,32 +114,39 @@ def _trans(x: float, y: float, z: float) -> np.ndarray:
     return t
 
 
+# Frames inside this module are "(3, 4, m)" stacks: the top three rows of each pose's 4x4
+# transform (the bottom row is always 0 0 0 1), pose index last so that every elementwise
+# operation runs over contiguous memory. Column 0..2 are the axes, column 3 the origin.
+
+
 def _times_const(frames: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """``frames @ k`` for a stack ``(m, 4, 4)`` and one ``(4, 4)``, as one 2D BLAS product."""
-    m = frames.shape[0]
-    return (frames.reshape(m * 4, 4) @ k).reshape(m, 4, 4)
+    """``frames @ k`` for a ``(3, 4, m)`` stack and one ``(4, 4)`` affine transform."""
+    # Row i of the product is k^T @ frames[i]: three (4 x 4) @ (4 x m) BLAS products.
+    return np.matmul(k.T, frames)
 
 
 def _times_rz_tz(frames: np.ndarray, angle: np.ndarray, d: float) -> np.ndarray:
-    """``frames @ Rz(angle) Tz(d)`` per pose, column by column (no 4x4 products)."""
-    c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
-    x, y, z = frames[:, :, 0], frames[:, :, 1], frames[:, :, 2]
+    """``frames @ Rz(angle) Tz(d)`` per pose (``angle`` ``(m,)``), column by column."""
+    c, s = np.cos(angle), np.sin(angle)
+    x, y, z = frames[:, 0], frames[:, 1], frames[:, 2]
     out = np.empty_like(frames)
-    out[:, :, 0] = x * c + y * s
-    out[:, :, 1] = y * c - x * s
-    out[:, :, 2] = z
-    out[:, :, 3] = z * d + frames[:, :, 3]
+    out[:, 0] = x * c + y * s
+    out[:, 1] = y * c - x * s
+    out[:, 2] = z
+    out[:, 3] = z * d + frames[:, 3]
     return out
 
 
 def _chain(p: np.ndarray, q: np.ndarray):
-    """Walk the chain; yield per link the frames the Jacobian needs, each ``(m, 4, 4)``.
+    """Walk the chain; yield per link the frames the Jacobian needs, each ``(3, 4, m)``.
 
     Yields ``(before, after_a, frame)``: the frame before the link (frame i-1), the frame
     after ``Rx(alpha) Tx(a)`` (where beta, b act), and joint frame i.
     """
     m, n = q.shape
-    frame = np.broadcast_to(np.eye(4), (m, 4, 4))
+    frame = np.zeros((3, 4, m))
+    for i in range(3):
+        frame[i, i] = 1.0
     for i in range(n):
         alpha, a, beta, b, theta, d = p[_NF * i : _NF * (i + 1)]
         before = frame
@@ -149,6 +154,12 @@ def _chain(p: np.ndarray, q: np.ndarray):
         before_z = _times_const(after_a, _ry(beta) @ _trans(0.0, b, 0.0))
         frame = _times_rz_tz(before_z, q[:, i] + theta, d)
         yield before, after_a, frame
+
+
+def _tool_point(last: np.ndarray, pv: np.ndarray) -> np.ndarray:
+    """``(3, m)``: the tool point ``R @ tool + o`` of the last frame."""
+    tx, ty, tz = pv[-3:]
+    return last[:, 0] * tx + last[:, 1] * ty + last[:, 2] * tz + last[:, 3]
 
 
 def _params(model: RobotModel, p: np.ndarray | None) -> np.ndarray:
@@ -161,8 +172,11 @@ def forward_frames(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> 
     ``p`` overrides the model's parameter vector (``(P,)``, see module doc).
     """
     q = _check_q(model, q_rad)
-    frames = [f for _, _, f in _chain(_params(model, p), q)]
-    return np.stack(frames, axis=1)
+    out = np.zeros((q.shape[0], model.n_joints, 4, 4))
+    for i, (_, _, frame) in enumerate(_chain(_params(model, p), q)):
+        out[:, i, :3, :] = frame.transpose(2, 0, 1)
+    out[:, :, 3, 3] = 1.0
+    return out
 
 
 def forward_points(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
@@ -170,48 +184,48 @@ def forward_points(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> 
     q = _check_q(model, q_rad)
     pv = _params(model, p)
     *_, (_, _, last) = _chain(pv, q)
-    return last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
+    return _tool_point(last, pv).T.copy()
 
 
 def _parameter_columns(pv: np.ndarray, links, point: np.ndarray, columns: np.ndarray):
-    """``(m, 3, len(columns))``: the parameter Jacobian's columns ``columns``, in that order."""
-    m = point.shape[0]
-    jac = np.empty((m, 3, columns.size))
+    """``(m, 3, len(columns))``: the parameter Jacobian's columns ``columns``, in that order.
+
+    ``point`` is the tool point ``(3, m)``; ``links`` the frames from ``_chain``.
+    """
+    m = point.shape[1]
+    jac = np.empty((columns.size, 3, m))
     where = {int(c): k for k, c in enumerate(columns)}
     for i, (before, after_a, frame) in enumerate(links):
         col = _NF * i
-        wanted = [f for f in range(_NF) if col + f in where]
-        if not wanted:
-            continue
-        z = frame[:, :3, 2]
-        for f in wanted:
+        z = frame[:, 2]
+        for f in range(_NF):
+            if col + f not in where:
+                continue
             out = where[col + f]
             if f == _I_ALPHA:  # Rx(alpha) about x of frame i-1, through its origin
-                jac[:, :, out] = _cross(before[:, :3, 0], point - before[:, :3, 3])
+                jac[out] = _cross(before[:, 0], point - before[:, 3])
             elif f == _I_A:
-                jac[:, :, out] = before[:, :3, 0]
+                jac[out] = before[:, 0]
             elif f == _I_BETA:  # Ry(beta) about y after Rx Tx, through that origin
-                jac[:, :, out] = _cross(after_a[:, :3, 1], point - after_a[:, :3, 3])
+                jac[out] = _cross(after_a[:, 1], point - after_a[:, 3])
             elif f == _I_B:
-                jac[:, :, out] = after_a[:, :3, 1]
+                jac[out] = after_a[:, 1]
             elif f == _I_THETA:  # Rz about z of frame i, through the origin before Tz(d)
-                o_z = frame[:, :3, 3] - pv[col + _I_D] * z
-                jac[:, :, out] = _cross(z, point - o_z)
+                jac[out] = _cross(z, point - (frame[:, 3] - pv[col + _I_D] * z))
             else:
-                jac[:, :, out] = z
+                jac[out] = z
     last = links[-1][2]
     for t in range(3):
         if pv.size - 3 + t in where:
-            jac[:, :, where[pv.size - 3 + t]] = last[:, :3, t]
-    return jac
+            jac[where[pv.size - 3 + t]] = last[:, t]
+    return np.ascontiguousarray(jac.transpose(2, 1, 0))
 
 
 def _walk(model: RobotModel, q_rad, p):
     q = _check_q(model, q_rad)
     pv = _params(model, p)
     links = list(_chain(pv, q))
-    last = links[-1][2]
-    return pv, links, last[:, :3, :3] @ pv[-3:] + last[:, :3, 3]
+    return pv, links, _tool_point(links[-1][2], pv)
 
 
 def parameter_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
@@ -229,7 +243,7 @@ def points_and_parameter_jacobian(
     """
     pv, links, point = _walk(model, q_rad, p)
     cols = np.arange(pv.size) if columns is None else np.asarray(columns, dtype=int)
-    return point, _parameter_columns(pv, links, point, cols)
+    return point.T.copy(), _parameter_columns(pv, links, point, cols)
 
 
 def joint_jacobian(model: RobotModel, q_rad, *, p: np.ndarray | None = None) -> np.ndarray:
