@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import socket
 import time
 from itertools import repeat
 from pathlib import Path
@@ -24,6 +25,29 @@ MAX_BATCH = 256
 # A message timestamp further than this from "now" is not on the host's wall clock
 # (some interfaces count from boot); stamp such messages with the receipt time instead.
 _MAX_TIMESTAMP_SKEW_S = 10.0
+
+
+def _closed_peer_probe(bus: can.BusABC):
+    """For python-can's socketcand client: a check that its TCP peer has gone.
+
+    That client reads an empty TCP read as "no message", so after the server exits its
+    ``recv(timeout)`` spins for the whole timeout and never raises. Peeking the socket
+    (private in python-can, hence the guarded lookup) tells a closed peer from an idle one.
+    None for every other interface.
+    """
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    if not isinstance(sock, socket.socket):
+        return None
+
+    def peer_closed() -> bool:
+        try:
+            return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+        except BlockingIOError:
+            return False  # open, nothing waiting
+        except OSError:
+            return True
+
+    return peer_closed
 
 
 class CanSource(SampleSource):
@@ -48,6 +72,7 @@ class CanSource(SampleSource):
         self._owns_bus = owns_bus
         self._closed = False
         self._pending_loss: DeviceLost | None = None
+        self._peer_closed = _closed_peer_probe(bus)
 
     @classmethod
     def open(
@@ -125,6 +150,9 @@ class CanSource(SampleSource):
         """The first message (waiting up to ``timeout``) and whatever is already queued."""
         recv = self._bus.recv
         recorder = self.raw_recorder
+        if self._peer_closed is not None and self._peer_closed():
+            self.health.disconnects += 1
+            raise DeviceLost(f"{self.description}: the socketcand server closed", reason="eof")
         try:
             msg = recv(timeout)
             messages = []

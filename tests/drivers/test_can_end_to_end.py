@@ -142,3 +142,38 @@ def test_unknown_interface_fails_to_open():
     with pytest.raises(DeviceLost) as err:
         open_can_source(interface="no-such-interface", channel="x")
     assert err.value.reason == "open_failed"
+
+
+def test_socketcand_server_feeds_a_source_and_its_exit_is_device_lost(read_samples):
+    from drivers.socketcand import SocketcandServer
+
+    adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.25, 0.5, -0.75))
+    tap = can.Bus(interface="virtual", channel="sc-test")
+    try:
+        with SimulatedCanDevice(adc, channel="sc-test"):
+            server = SocketcandServer(tap, channel="sc-test").start()
+            src = open_can_source(
+                interface="socketcand",
+                channel="sc-test",
+                bus_options={"host": "127.0.0.1", "port": server.port},
+            )
+            try:
+                read_samples(src, 5)  # the server forwards once the client's handshake is done
+                adc.inject("bus_off")
+                with pytest.raises(DeviceLost) as off:
+                    read_samples(src, 10_000, limit_s=3.0)
+                assert off.value.reason == "bus_off"  # error frames cross socketcand too
+                samples = read_samples(src, 10)
+                assert samples[-1].xyz_mm == pytest.approx((0.25, 0.5, -0.75), abs=1e-4)
+                server.stop()
+                cpu = time.process_time()
+                with pytest.raises(DeviceLost) as lost:
+                    for _ in range(50):
+                        src.read(0.1)
+                assert lost.value.reason == "eof"
+                assert time.process_time() - cpu < 0.5  # reported, not spun on
+            finally:
+                src.close()
+                server.stop()
+    finally:
+        tap.shutdown()
