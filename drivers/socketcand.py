@@ -22,8 +22,9 @@ if TYPE_CHECKING:
     import can
 
 HANDSHAKE_TIMEOUT_S = 5.0
-# Pause between the last handshake reply and the first frame: python-can's client reads
-# the "< ok >" with one recv() and compares it exactly, so a frame must not ride along.
+# Quiet time between the last handshake reply and the first frame (messages in it are not
+# sent to that client): python-can's client reads the "< ok >" with one recv() and compares
+# it exactly, so a frame must not ride along in the same TCP segment.
 FIRST_FRAME_DELAY_S = 0.1
 SEND_TIMEOUT_S = 1.0
 
