@@ -23,6 +23,9 @@ from drivers.sample import Sample
 log = logging.getLogger(__name__)
 
 READ_TIMEOUT_S = 0.1
+# A read that returned fewer samples than this waits COALESCE_S before the next one.
+COALESCE_BELOW = 32
+COALESCE_S = 0.004
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,6 +240,10 @@ class Acquisition:
                 self.ring.extend(samples, gap=health.gap_events != gaps_before)
                 self.heartbeat_ns = time.monotonic_ns()
                 last_data = now
+                if len(samples) < COALESCE_BELOW:
+                    # Let a few ms of samples queue up: one wake-up and one decode batch per
+                    # ~40 samples at 8 kHz instead of per message (the driver buffers them).
+                    self._stop.wait(COALESCE_S)
             elif now - last_data > self.silent_timeout_s:
                 return f"silent: no samples for {now - last_data:.1f} s"
         return None
