@@ -169,10 +169,13 @@ def _damped(
 
     for it in range(1, max_iterations + 1):
         r, j = res.ravel(), jac.reshape(res.size, -1)
-        d = scale_columns(j)
-        js = j / d
-        # dx = -(H^T H + lambda I)^-1 H^T r, in scaled coordinates (r = measured - computed).
-        step_scaled = -np.linalg.solve(js.T @ js + lam * eye, js.T @ r)
+        # Column scaling done on the small normal matrix (no scaled copy of the tall H):
+        # with D = diag(column norms), Hs = H D^-1, Hs^T Hs = D^-1 H^T H D^-1.
+        gram = j.T @ j
+        d = np.sqrt(np.diag(gram))
+        d = np.where(d > 0, d, 1.0)
+        # dx = -(Hs^T Hs + lambda I)^-1 Hs^T r, scaled coordinates (r = measured - computed).
+        step_scaled = -np.linalg.solve(gram / np.outer(d, d) + lam * eye, (j.T @ r) / d)
         step = step_scaled / d
         res_new, jac_new = unknowns.residuals(x + step)
         cost_new = 0.5 * float(res_new.ravel() @ res_new.ravel())
