@@ -403,6 +403,7 @@ class SimulatedCanDevice:
         self._bus = bus
         self._owns_bus = bus is None
         self._thread: _TickThread | None = None
+        self._unplugged = False
         self.send_errors = 0
 
     @property
@@ -439,11 +440,23 @@ class SimulatedCanDevice:
             out.append(self.codec.encode(tick.frame))
         return out
 
+    @property
+    def plugged(self) -> bool:
+        return not self._unplugged
+
+    def unplug(self) -> None:
+        """Take the ADC module off the bus: its messages stop (the bus itself stays up, so a
+        reader sees silence, as on a real CAN bus; use ``inject("bus_off")`` for bus-off)."""
+        self._unplugged = True
+
+    def replug(self) -> None:
+        self._unplugged = False
+
     def _emit(self, ticks: list[Tick]) -> None:
         import can
 
         bus = self._bus
-        if bus is None:
+        if bus is None or self._unplugged:
             return
         for tick in ticks:
             for msg in self.messages(tick):

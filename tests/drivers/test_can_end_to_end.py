@@ -110,6 +110,18 @@ class TestVirtualBus:
             src.read(0.1)
         assert lost.value.reason == "closed"
 
+    def test_unplugged_module_falls_silent_and_comes_back(self, read_samples):
+        adc = SimulatedAdc(SensorModel.identity(), position=lambda t: (0.0, 0.0, 0.0))
+        with SimulatedCanDevice(adc, interface=self.interface, channel=self.channel) as dev:
+            with open_can_source(interface=self.interface, channel=self.channel) as src:
+                read_samples(src, 3)
+                dev.unplug()
+                # Drain what was sent before the unplug; then silence.
+                assert any(src.read(0.2) == [] for _ in range(50))
+                assert src.read(0.2) == []
+                dev.replug()
+                assert read_samples(src, 3)
+
     def test_read_timeout_returns_empty(self):
         with open_can_source(interface=self.interface, channel=self.channel) as src:
             cpu = time.process_time()
