@@ -678,3 +678,46 @@ def run_beyond(
             on_trial=on_trial,
         )
     return BeyondStudy(settings, by_range)
+
+
+def plot_beyond(result: BeyondStudy, path: str | Path) -> Path:
+    """A PNG per orientation range: mean validation error vs poses for every set-up (log-log),
+    with the laser tracker's reference and the 2x band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ranges = list(result.by_range)
+    fig, axes = plt.subplots(1, len(ranges), figsize=(5.5 * len(ranges), 4.5), squeeze=False)
+    for ax, rng_deg in zip(axes[0], ranges, strict=True):
+        runs = result.by_range[rng_deg]
+        for label in dict.fromkeys(r.setup.label for r in runs):
+            mine = sorted(
+                (r for r in runs if r.setup.label == label), key=lambda r: r.setup.n_poses
+            )
+            if len(mine) < 2 and mine[0].setup.mode == LT:
+                continue  # the lone reference run is drawn as the line below
+            style = "--" if mine[0].setup.mode == LT else "-"
+            ax.plot(
+                [r.setup.n_poses for r in mine],
+                [r.mean("val_mean_mm") for r in mine],
+                style,
+                marker="o",
+                ms=3,
+                label=label,
+            )
+        reference = result.reference_mm(rng_deg)
+        ax.axhline(2 * reference, color="k", lw=0.8, ls=":", label="2x laser tracker")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("poses")
+        ax.set_ylabel("mean validation error [mm]")
+        ax.set_title(f"orientation range {rng_deg:g} deg")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].legend(fontsize=6)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -222,7 +222,8 @@ def beyond(
         console.print(f"  - {a['orientation_range_deg']:g} deg, {a['setup']}: {needed}")
     out.mkdir(parents=True, exist_ok=True)
     path = study.save_json(out / "beyond.json", result.as_dict())
-    console.print(f"wrote {path}")
+    png = study.plot_beyond(result, out / "beyond.png")
+    console.print(f"wrote {path} and {png}")
 
 
 def _numbers(text: str, option: str, kind):

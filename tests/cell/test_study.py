@@ -75,7 +75,7 @@ def test_orientation_range_moves_the_small_region_methods_not_the_laser():
     assert laser_narrow.mean("val_mean_mm") == pytest.approx(laser_wide.mean("val_mean_mm"))
 
 
-def test_beyond_runs_every_setup_and_answers_the_2x_question():
+def test_beyond_runs_every_setup_and_answers_the_2x_question(tmp_path):
     settings = replace(SMALL, n_trials=1, n_poses=24)
     result = study.run_beyond(settings, orientation_ranges_deg=(45.0,), pose_counts=(24,))
     runs = result.by_range[45.0]
@@ -92,6 +92,8 @@ def test_beyond_runs_every_setup_and_answers_the_2x_question():
         reached = a["val_mean_mm_by_poses"]["24"] <= a["target_mm"]
         assert (a["poses_needed"] == 24) == reached
     json.dumps(result.as_dict())  # the saved payload is plain JSON
+    png = study.plot_beyond(result, tmp_path / "beyond.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_unknown_station_is_identified_near_its_true_pose():
