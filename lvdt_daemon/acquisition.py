@@ -120,14 +120,16 @@ class Acquisition:
         reconnect_interval_s: float,
         silent_timeout_s: float,
         on_state: Callable[[str, str | None], None] | None = None,
-        device_label: str = "device",
+        device_label: str | None = None,
     ) -> None:
         self._factory = source_factory
         self.ring = ring
         self.reconnect_interval_s = reconnect_interval_s
         self.silent_timeout_s = silent_timeout_s
         self._on_state = on_state
-        self.device_label = device_label
+        # Without a configured label, name the device by what the source calls itself.
+        self._label_from_source = device_label is None
+        self.device_label = device_label or "device"
         self.state = "connecting"
         self.reason: str | None = None
         self.state_since = time.time()
@@ -203,6 +205,8 @@ class Acquisition:
             with self._source_lock:
                 self._source = source
                 source.raw_recorder = self._raw_recorder
+            if self._label_from_source:
+                self.device_label = getattr(source, "description", None) or self.device_label
             self.ring.clear()
             self.connects += 1
             log.info("%s connected", self.device_label)

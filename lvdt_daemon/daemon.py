@@ -100,7 +100,11 @@ def device_label(settings: Settings) -> str:
 
 class Daemon:
     """See the module docstring. Raises ``LvdtError``/``OSError`` from ``start()`` when the
-    socket, log directory or tcp joint port cannot be set up, or the sensor file is bad."""
+    socket, log directory or tcp joint port cannot be set up, or the sensor file is bad.
+
+    ``notifier``: a ``SystemdNotifier`` (default: from the environment). ``sensor``: with a
+    ``source_factory``, the ``SensorModel`` its source uses (recorded in log headers).
+    """
 
     def __init__(
         self,
@@ -109,16 +113,20 @@ class Daemon:
         source_factory: Callable[[], object] | None = None,
         joint_source=None,
         notifier: SystemdNotifier | None = None,
+        sensor=None,
     ) -> None:
         self.settings = settings
         self._source_factory = source_factory
+        self._own_factory = source_factory is None
+        # The SensorModel the plugged-in source converts with (for the log header and
+        # the cube limits in status); loaded from the settings when the daemon opens the device.
+        self.sensor = sensor
         self.joint_source = joint_source
         self.notifier = notifier if notifier is not None else SystemdNotifier()
         self.ring = SampleRing(settings.daemon.ring_size)
         self.acquisition: Acquisition | None = None
         self.sessions: SessionManager | None = None
         self.server = None
-        self.sensor = None
         self.started_at = time.time()
         self.captures_ok = 0
         self.captures_rejected = 0
@@ -159,7 +167,7 @@ class Daemon:
             reconnect_interval_s=s.daemon.reconnect_interval_s,
             silent_timeout_s=s.daemon.silent_timeout_s,
             on_state=self._on_device_state,
-            device_label=device_label(s) if self.sensor is not None else "device",
+            device_label=device_label(s) if self._own_factory else None,
         )
         self.acquisition.start()
         self._watchdog_thread = threading.Thread(

@@ -224,3 +224,21 @@ def test_client_errors_are_one_line_without_traceback(short_dir):
     )
     r = cli("capture", "--socket", sock, "--joints", "1,x")
     assert r.exit_code != 0 and "Traceback" not in r.output
+
+
+def test_a_plugged_in_source_factory_and_sensor(short_dir, pty_adc):
+    from drivers.source import open_serial_source
+    from tests.daemon.conftest import DAEMON_SENSOR
+
+    _, device = pty_adc
+    settings = settings_for(short_dir, port="/dev/unused-when-a-factory-is-given")
+    with running_daemon(settings, source_factory=lambda: open_serial_source(
+            device.path, sensor=DAEMON_SENSOR), sensor=DAEMON_SENSOR) as daemon, \
+            Client(settings.daemon.socket) as client:
+        wait_connected(client)
+        status = client.status()
+        assert status["device"].startswith(f"serial {device.path}")
+        assert status["range_mm"] == {"min": [-2.25] * 3, "max": [2.25] * 3}
+        client.capture(JOINTS)
+        log = read_capture_log(daemon.sessions.current.path)
+    assert log.header.sensor.serial == "SIM-1"
