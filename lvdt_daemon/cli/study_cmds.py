@@ -175,8 +175,10 @@ def beyond(
     seed: Seed = 0,
     out: Out = Path("study-out"),
 ) -> None:
-    """Unknown station poses, K stations, seat plates, planned poses: when is the
-    small-displacement sensor within 2x of the laser tracker at validation?"""
+    """When is the small-displacement sensor within 2x of the laser tracker? (unknown
+    station, K stations, seat plate, planned poses)
+
+    Mean validation error per set-up and pose count beside the laser tracker's."""
     from rich.console import Console
 
     from calib import study
