@@ -175,10 +175,10 @@ def beyond(
     seed: Seed = 0,
     out: Out = Path("study-out"),
 ) -> None:
-    """When is the small-displacement sensor within 2x of the laser tracker? (unknown
-    station, K stations, seat plate, planned poses)
+    """When is the small-displacement sensor within 2x of the laser tracker?
 
-    Mean validation error per set-up and pose count beside the laser tracker's."""
+    Unknown station, K stations, seat plate, planned poses: mean validation error per set-up
+    and pose count beside the laser tracker's."""
     from rich.console import Console
 
     from calib import study
