@@ -8,7 +8,10 @@ The comparison runs ``scipy.optimize.least_squares`` with a finite-difference Ja
 whether both reach the same solution. Also: forward kinematics and parameter Jacobian time
 per 1,000 poses.
 
-    .venv/bin/python bench/identify.py [--poses 1000 10000] [--repeat 5]
+    .venv/bin/python bench/identify.py [--poses 1000 10000] [--repeat 5] [--scipy-repeat 3]
+
+Wall-clock times, best of several runs for both solvers; on a shared machine the figures move
+with the load (threaded BLAS suffers most), so compare the ratio printed by one run.
 """
 
 from __future__ import annotations
@@ -66,15 +69,17 @@ def scipy_finite_difference(problem: CalibrationProblem):
 
     _, j0 = unknowns.residuals(x0)
     x_scale = 1.0 / np.linalg.norm(j0.reshape(-1, x0.size), axis=0)
-    sol = least_squares(fun, x0, jac="2-point", method="trf", x_scale=x_scale,
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10)
+    sol = least_squares(
+        fun, x0, jac="2-point", method="trf", x_scale=x_scale, xtol=1e-10, ftol=1e-10, gtol=1e-10
+    )
     return sol, unknowns
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=int, nargs="+", default=[1000, 10000])
-    parser.add_argument("--repeat", type=int, default=5)
+    parser.add_argument("--repeat", type=int, default=5, help="runs of this solver (best kept)")
+    parser.add_argument("--scipy-repeat", type=int, default=3, help="runs of scipy (best kept)")
     args = parser.parse_args()
 
     model = ha06_nominal()
@@ -86,27 +91,40 @@ def main() -> None:
     print()
     for m in args.poses:
         problem = simulated_problem(m)
-        t_ours, result = best_time(lambda p=problem: identify(p), args.repeat)
-        t0 = time.perf_counter()
-        sol, unknowns = scipy_finite_difference(problem)
-        t_fd = time.perf_counter() - t0
+        # Interleaved runs, best of each: load changes on a shared machine hit both alike.
+        t_ours = t_fd = float("inf")
+        for run in range(max(args.repeat, args.scipy_repeat)):
+            if run < args.repeat:
+                t, result = best_time(lambda p=problem: identify(p), 1)
+                t_ours = min(t_ours, t)
+            if run < args.scipy_repeat:
+                t, (sol, unknowns) = best_time(lambda p=problem: scipy_finite_difference(p), 1)
+                t_fd = min(t_fd, t)
         assert unknowns.names == result.names
         # Same solution: parameter differences relative to their one-sigma uncertainty.
         diff_sigma = np.max(np.abs(sol.x - result.x) / result.sigma)
         fd_res = unknowns.residuals(sol.x, jacobian=False)[0]
         rms_fd = float(np.sqrt(np.mean(np.sum(fd_res**2, axis=1))))
-        print(f"{m:,} poses, {len(result.names)} unknowns "
-              f"({result.identifiability.rank} identifiable, condition "
-              f"{result.identifiability.condition_number:.3g}):")
-        print(f"  damped (this project): {t_ours * 1e3:9.1f} ms  {result.iterations} iterations,"
-              f" residual RMS {result.accuracy_after.rms_mm:.5f} mm "
-              f"(best of {args.repeat}, includes identifiability + covariance)")
-        print(f"  scipy least_squares 2-point: {t_fd * 1e3:9.1f} ms  {sol.nfev} evaluations, "
-              f"residual RMS {rms_fd:.5f} mm")
+        print(
+            f"{m:,} poses, {len(result.names)} unknowns "
+            f"({result.identifiability.rank} identifiable, condition "
+            f"{result.identifiability.condition_number:.3g}):"
+        )
+        print(
+            f"  damped (this project): {t_ours * 1e3:9.1f} ms  {result.iterations} iterations,"
+            f" residual RMS {result.accuracy_after.rms_mm:.5f} mm "
+            f"(best of {args.repeat}, includes identifiability + covariance)"
+        )
+        print(
+            f"  scipy least_squares 2-point: {t_fd * 1e3:9.1f} ms  {sol.nfev} evaluations, "
+            f"residual RMS {rms_fd:.5f} mm"
+        )
         print(f"  ratio: {t_fd / t_ours:.1f}x faster (target >= 10x)")
         same = diff_sigma < 0.01
-        print(f"  same solution: {'yes' if same else 'NO'} (largest difference "
-              f"{diff_sigma:.2e} sigma)")
+        print(
+            f"  same solution: {'yes' if same else 'NO'} (largest difference "
+            f"{diff_sigma:.2e} sigma)"
+        )
         print()
 
 
