@@ -423,11 +423,13 @@ class Validation:
 def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Validation:
     """Residuals at the captures of ``held_out`` with the nominal and the calibrated robot.
 
-    Stations identified by ``result`` are used at their identified pose (after) and their
-    starting pose (before). A station of ``held_out`` that is unknown and was not identified
-    has its pose fitted to the held-out data with the robot held fixed, for both models, so
-    only the robot's accuracy is compared. ``position_sigma_mm`` ``(m,)`` is the predicted
-    one-sigma uncertainty of the calibrated tool point at each held-out pose.
+    After: the calibrated robot, with the stations and plates ``result`` identified held at
+    their identified poses. Before: the nominal robot with ``held_out``'s own frames. In
+    either case a frame that is unknown (and, after, was not identified by ``result``) has
+    its pose fitted to the held-out data with the robot held fixed; for "before" that
+    flatters the nominal robot a little, so the improvement shown is, if anything, an
+    understatement. ``position_sigma_mm`` ``(m,)`` is the predicted one-sigma uncertainty of
+    the calibrated tool point at each held-out pose.
     """
 
     def residuals(
