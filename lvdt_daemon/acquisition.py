@@ -89,10 +89,12 @@ class SampleRing:
         return out
 
     def rate_hz(self, duration_s: float = 1.0) -> float:
-        """Samples per second over the last ``duration_s`` of host time (0 if too few)."""
+        """Samples per second over the last ``duration_s`` (0 if too few, or none lately)."""
         entries = self.window(duration_s)
         if len(entries) < 2:
             return 0.0
+        if time.monotonic_ns() - entries[-1].sample.host_monotonic_ns > duration_s * 1e9:
+            return 0.0  # the device went quiet: the old rate means nothing now
         span = entries[-1].sample.host_monotonic_ns - entries[0].sample.host_monotonic_ns
         return (len(entries) - 1) / (span / 1e9) if span > 0 else 0.0
 
@@ -253,8 +255,11 @@ class Acquisition:
         return None
 
     def _lost(self, reason: str) -> None:
-        log.warning("%s disconnected (%s); retrying every %.1f s", self.device_label, reason,
-                    self.reconnect_interval_s)
+        # Say it once per new reason; a device that stays away must not flood the journal.
+        level = logging.DEBUG if (self.state, self.reason) == ("disconnected", reason) \
+            else logging.WARNING
+        log.log(level, "%s disconnected (%s); retrying every %.1f s", self.device_label,
+                reason, self.reconnect_interval_s)
         self._set_state("disconnected", reason)
         # Deliberately waiting to retry counts as progress for the watchdog; wake in steps so
         # the heartbeat keeps moving during a long interval.

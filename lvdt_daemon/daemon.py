@@ -222,6 +222,7 @@ class Daemon:
         if self._watchdog_thread is not None:
             self._watchdog_thread.join(timeout=2)
         self.notifier.close()
+        log.info("lvdtd stopped")
 
     @property
     def stopping(self) -> bool:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -91,13 +93,17 @@ def test_status_descriptions(status, text):
 
 def test_ring_is_bounded_and_counts_what_it_overwrites():
     ring = SampleRing(100)
+    base_ns = time.monotonic_ns() - 150_000_000  # the samples arrived over the last 150 ms
     for k in range(5):
-        ring.extend(_samples(np.zeros((30, 3)), t0_ns=k * 30_000_000, seq0=30 * k))
+        ring.extend(_samples(np.zeros((30, 3)), t0_ns=base_ns + k * 30_000_000, seq0=30 * k))
     assert len(ring) == 100 and ring.total == 150 and ring.overwritten == 50
     assert ring.latest().seq == 149
     window = ring.window(0.0095)  # 10 ms at 1 kHz: the newest 10 samples
     assert [e.sample.seq for e in window] == list(range(140, 150))
     assert ring.rate_hz() == pytest.approx(1000.0)
+    old = SampleRing(100)
+    old.extend(_samples(np.zeros((30, 3))))  # at monotonic time ~0: long ago
+    assert old.rate_hz() == 0.0
     ring.clear()
     assert ring.latest() is None and ring.window(1.0) == [] and ring.total == 150
     assert ring.wait_for_more(150, timeout=0.01) == 150
