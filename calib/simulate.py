@@ -99,6 +99,7 @@ class CellData:
         plates: fixture plates used by the stations, by id.
         true_xyz_mm: ``(m, 3)`` where the real tool point really was, station frame, mm.
         sigma_mm: the noise sigma (matching error for single point), mm.
+        n_rejected: poses left out because the real ball was outside the cube.
     """
 
     mode: str
@@ -109,6 +110,7 @@ class CellData:
     true_xyz_mm: np.ndarray
     sigma_mm: float
     plates: dict[str, PlateTruth] = field(default_factory=dict)
+    n_rejected: int = 0  # poses left out because the sensor would read out of range
 
     @property
     def n_poses(self) -> int:
@@ -247,7 +249,7 @@ def _reference_configuration(real, station_id, xyz, seed_deg) -> tuple[float, ..
 
 
 def configurations_at(
-    real: RobotModel,
+    model: RobotModel,
     station: StationTruth,
     targets_station_mm: np.ndarray,
     *,
@@ -255,8 +257,10 @@ def configurations_at(
     rng: np.random.Generator,
     max_rounds: int = 6,
 ) -> np.ndarray:
-    """``(m, n)`` configurations of ``real`` putting its tool point on each target.
+    """``(m, n)`` configurations putting the tool point of ``model`` on each target.
 
+    ``model`` is the real robot (the ball really goes there), or the model a controller
+    believes in (then ``station`` is its estimate, and the real ball lands elsewhere).
     ``targets_station_mm`` ``(m, 3)`` are in the station frame. Each pose gets a random
     orientation within ``orientation_range_deg`` of the station's reference orientation;
     a pose the arm cannot take (limits, reach) gets a fresh orientation, up to
@@ -266,7 +270,7 @@ def configurations_at(
         CalibError: some targets stay unreachable after ``max_rounds`` orientations.
     """
     q_ref = np.asarray(station.q_ref_rad)
-    reference = forward_frames(real, q_ref[None, :])[0, -1, :3, :3]
+    reference = forward_frames(model, q_ref[None, :])[0, -1, :3, :3]
     frame = station.matrix
     targets_base = targets_station_mm @ frame[:3, :3].T + frame[:3, 3]
     m = targets_base.shape[0]
@@ -274,7 +278,7 @@ def configurations_at(
     todo = np.arange(m)
     for _ in range(max_rounds):
         rotations = random_rotations(rng, todo.size, orientation_range_deg) @ reference
-        result = solve_ik(real, targets_base[todo], q_seed_rad=q_ref, target_rotation=rotations)
+        result = solve_ik(model, targets_base[todo], q_seed_rad=q_ref, target_rotation=rotations)
         q[todo[result.ok]] = result.q_rad[result.ok]
         todo = todo[~result.ok]
         if todo.size == 0:
@@ -345,20 +349,28 @@ def small_displacement_at(
     *,
     sigma_mm: float = SIGMA_SENSOR_MM,
     rng: np.random.Generator,
+    drop_outside: bool = False,
 ) -> CellData:
     """Small-displacement readings at given configurations ``q_rad`` ``(m, n)`` (e.g. a plan).
 
-    The reading is where the REAL ball is in the station frame, plus noise.
+    The reading is where the REAL ball is in the station frame, plus noise. A pose that puts
+    the real ball outside the 5 mm cube reads out of range: with ``drop_outside`` it is left
+    out (counted in ``n_rejected``), as an operator would skip it.
 
     Raises:
-        CalibError: some configurations put the real ball outside the 5 mm cube (as the
-            sensor would report out of range), naming how many and the worst.
+        CalibError: (without ``drop_outside``) some poses put the real ball outside the cube,
+            naming how many and the worst; (with it) none is left.
     """
     q = np.asarray(q_rad, dtype=float)
     frame = station.matrix
     true = (forward_points(real, q) - frame[:3, 3]) @ frame[:3, :3]
     outside = np.flatnonzero(np.any(np.abs(true) > CUBE_HALF_MM, axis=1))
-    if outside.size:
+    n_rejected = 0
+    if outside.size and (drop_outside and outside.size < len(q)):
+        keep = np.ones(len(q), dtype=bool)
+        keep[outside] = False
+        q, true, n_rejected = q[keep], true[keep], int(outside.size)
+    elif outside.size:
         worst = float(np.abs(true).max())
         raise CalibError(
             f"station {station.id}: {outside.size} of {len(q)} poses put the real ball outside "
@@ -366,7 +378,16 @@ def small_displacement_at(
         )
     measured = true + rng.normal(0.0, sigma_mm, true.shape)
     ids = np.full(len(q), station.id)
-    return CellData(SMALL_DISPLACEMENT, q, measured, ids, _by_id([station]), true, sigma_mm)
+    return CellData(
+        SMALL_DISPLACEMENT,
+        q,
+        measured,
+        ids,
+        _by_id([station]),
+        true,
+        sigma_mm,
+        n_rejected=n_rejected,
+    )
 
 
 def laser_tracker_data(

@@ -29,6 +29,7 @@ from calib.kinematics import forward_points
 from calib.problem import CalibrationProblem
 from calib.robot_model import RobotModel, ha06_nominal, ha06_real
 from calib.simulate import (
+    CUBE_HALF_MM,
     DEFAULT_STATION_XYZ_MM,
     HA06_REFERENCE_DEG,
     LASER_TRACKER,
@@ -37,6 +38,7 @@ from calib.simulate import (
     SINGLE_POINT,
     SMALL_DISPLACEMENT,
     CellData,
+    configurations_at,
     laser_tracker_data,
     place_plate,
     place_station,
@@ -135,6 +137,11 @@ class Setup:
     tracker, or the plate) as a guess off by up to ``guess_error_mm``/``guess_error_deg`` and
     identifies it (position, plus rotation when ``identify_rotation``; plates always
     position and rotation). ``planned``: poses from ``calib.planning`` instead of random.
+    ``two_pass``: what a cell without walk-in does: ``first_pass_poses`` poses commanded by
+    the NOMINAL model at the taught station (where the controller says the tool is when the
+    sensor reads zero), turned up to ``first_pass_range_deg``;
+    calibrate; the rest commanded by that first calibration at the full orientation range.
+    Poses whose real ball leaves the cube are skipped; the final calibration uses both passes.
     """
 
     label: str
@@ -148,6 +155,9 @@ class Setup:
     guess_error_mm: float = 5.0
     guess_error_deg: float = 1.0
     planned: bool = False
+    two_pass: bool = False
+    first_pass_poses: int = 20
+    first_pass_range_deg: float = 10.0
 
     def describe(self) -> str:
         where = (
@@ -169,6 +179,7 @@ class TrialFigures:
     val_max_mm: float
     val_errors_mm: tuple[float, ...]
     n_removed: int  # unknowns the data could not identify (left at their start values)
+    n_rejected: int = 0  # poses skipped: the real ball was outside the cube
 
 
 FIGURES = ("cal_mean_mm", "cal_max_mm", "val_mean_mm", "val_max_mm")
@@ -296,6 +307,8 @@ def simulate_setup(cell: Cell, setup: Setup, settings: StudySettings, trial: int
         )
     elif setup.planned:
         data = _planned_data(cell, setup, settings, stations, rng)
+    elif setup.two_pass:
+        data = _two_pass_data(cell, setup, settings, stations, rng)
     else:
         data = small_displacement_data(
             cell.real,
@@ -336,6 +349,44 @@ def _planned_data(cell: Cell, setup: Setup, settings: StudySettings, stations, r
     return small_displacement_at(cell.real, station, q, sigma_mm=setup.sigma_mm, rng=rng)
 
 
+def _two_pass_data(cell: Cell, setup: Setup, settings: StudySettings, stations, rng) -> CellData:
+    """See ``Setup.two_pass``: the controller's model moves the robot, the real ball reads."""
+    if len(stations) != 1:
+        raise CalibError("the two-pass procedure is studied for one station")
+    # The operator teaches the station: jogs until the sensor reads ~0 and logs where the
+    # controller (nominal model) says the tool is; that is the guess both passes start from.
+    truth = stations[0]
+    taught = forward_points(cell.nominal, np.asarray(truth.q_ref_rad)[None, :])[0]
+    station = replace(truth, logged=replace(truth.logged, xyz_mm=tuple(float(v) for v in taught)))
+    n_total = setup.n_poses or settings.n_poses
+    n_first = min(setup.first_pass_poses, n_total)
+
+    def commanded(model, believed_pose, n, range_deg):
+        believed = replace(station, xyz_mm=believed_pose.xyz_mm, rpy_deg=believed_pose.rpy_deg)
+        half = CUBE_HALF_MM - settings.margin_mm
+        targets = rng.uniform(-half, half, (n, 3))
+        q = configurations_at(model, believed, targets, orientation_range_deg=range_deg, rng=rng)
+        return small_displacement_at(
+            cell.real, station, q, sigma_mm=setup.sigma_mm, rng=rng, drop_outside=True
+        )
+
+    first = commanded(cell.nominal, station.logged, n_first, setup.first_pass_range_deg)
+    if n_total == n_first:
+        return first
+    rough = identify(calibration_problem(cell, first, setup), **settings.identification)
+    second = commanded(
+        rough.model, rough.stations[station.id], n_total - n_first, settings.orientation_range_deg
+    )
+    return replace(
+        first,
+        q_rad=np.vstack([first.q_rad, second.q_rad]),
+        xyz_mm=np.vstack([first.xyz_mm, second.xyz_mm]),
+        station_ids=np.concatenate([first.station_ids, second.station_ids]),
+        true_xyz_mm=np.vstack([first.true_xyz_mm, second.true_xyz_mm]),
+        n_rejected=first.n_rejected + second.n_rejected,
+    )
+
+
 def _station_dof(setup: Setup) -> str:
     if setup.station_known:
         return "known"
@@ -374,6 +425,7 @@ def run_trial(
         val_max_mm=float(val.max()),
         val_errors_mm=tuple(float(v) for v in val),
         n_removed=len(result.identifiability.removed),
+        n_rejected=data.n_rejected,
     )
 
 
@@ -582,6 +634,7 @@ BEYOND_SETUPS: tuple[tuple[str, str, dict], ...] = (
     ("SD, plate 3 seats, plate identified", SD, {"plate_seats": 3, "station_known": False}),
     ("SD, plate 6 seats, plate identified", SD, {"plate_seats": 6, "station_known": False}),
     ("SD, 1 station, pose identified, planned", SD, {"planned": True, **_UNKNOWN_POSE}),
+    ("SD, 1 station, pose identified, two-pass", SD, {"two_pass": True, **_UNKNOWN_POSE}),
 )
 
 

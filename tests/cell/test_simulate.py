@@ -179,3 +179,16 @@ def test_readings_at_given_poses_refuse_a_ball_outside_the_cube(station):
     moved = q_ref + np.array([[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]])
     with pytest.raises(CalibError, match=r"station S1: 1 of 2 poses put the real ball outside"):
         small_displacement_at(REAL, station, np.vstack([q_ref, moved]), rng=rng)
+
+
+def test_readings_can_skip_poses_out_of_range_and_count_them(station):
+    rng = np.random.default_rng(8)
+    q_ref = np.array([station.q_ref_rad])
+    moved = q_ref + np.array([[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]])
+    data = small_displacement_at(
+        REAL, station, np.vstack([q_ref, moved, q_ref]), sigma_mm=0.0, rng=rng, drop_outside=True
+    )
+    assert data.n_poses == 2 and data.n_rejected == 1
+    np.testing.assert_allclose(data.q_rad, np.vstack([q_ref, q_ref]))
+    with pytest.raises(CalibError, match="1 of 1 poses put the real ball outside"):
+        small_displacement_at(REAL, station, moved, rng=rng, drop_outside=True)
