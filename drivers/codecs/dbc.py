@@ -76,10 +76,6 @@ class SignalLayout:
         raw = round((value - self.offset) / self.scale)
         return min(max(raw, self.raw_min), self.raw_max)
 
-    def to_physical(self, raw: int) -> int | float:
-        value = raw * self.scale + self.offset
-        return int(value) if _integral(self.scale) and _integral(self.offset) else value
-
 
 def _integral(x: float) -> bool:
     return float(x).is_integer()
