@@ -148,19 +148,17 @@ class Daemon:
         if self.sensor is not None:
             sensor_info = SensorInfo(serial=self.sensor.serial,
                                      file_sha256=self.sensor.file_sha256)
-        self.sessions = SessionManager(s.daemon.log_dir, robot=s.session.robot,
-                                       sensor=sensor_info)
-        s.daemon.log_dir.mkdir(parents=True, exist_ok=True)
-        self.sessions.resume_after_crash()
-        self._start_joint_source()
-
         from lvdt_daemon.ipc_server import IpcServer
 
+        # The socket first: a second daemon on the same socket must fail before it touches
+        # the first one's session files.
         self.server = IpcServer(self)
-        self.server.start()
-        # READY as soon as clients can connect, before the device (which may be missing) and
-        # before any STATUS the acquisition thread sends.
-        self.notifier.ready(status=f"listening on {s.daemon.socket}; device connecting")
+        self.server.bind()
+        self.sessions = SessionManager(s.daemon.log_dir, robot=s.session.robot,
+                                       sensor=sensor_info)
+        self.sessions.lock_dir()
+        self.sessions.resume_after_crash()
+        self._start_joint_source()
         self.acquisition = Acquisition(
             self._source_factory,
             self.ring,
@@ -169,6 +167,10 @@ class Daemon:
             on_state=self._on_device_state,
             device_label=device_label(s) if self._own_factory else None,
         )
+        self.server.serve()
+        # READY as soon as clients are served, before the device (which may be missing) and
+        # before any STATUS the acquisition thread sends.
+        self.notifier.ready(status=f"listening on {s.daemon.socket}; device connecting")
         self.acquisition.start()
         self._watchdog_thread = threading.Thread(
             target=self._watchdog_loop, name="lvdtd-watchdog", daemon=True
@@ -193,15 +195,18 @@ class Daemon:
 
     def run(self) -> None:
         """Start, then block until SIGTERM/SIGINT or ``stop()``; shut down cleanly."""
+        previous = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, lambda *_: self._stop.set())
-        self.start()
+                previous[sig] = signal.signal(sig, lambda *_: self._stop.set())
         try:
+            self.start()
             while not self._stop.wait(0.5):
                 pass
         finally:
             self.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
     def stop(self) -> None:
         """Stop serving, close the device and the session file. Idempotent."""
@@ -216,9 +221,11 @@ class Daemon:
             self.acquisition.stop()
         if self._owns_joint_source and hasattr(self.joint_source, "stop"):
             self.joint_source.stop()
-        if self.sessions is not None and self.sessions.current is not None:
-            self._stop_raw_recording()
-            self.sessions.close(reason="daemon stopped")
+        if self.sessions is not None:
+            if self.sessions.current is not None:
+                self._stop_raw_recording()
+                self.sessions.close(reason="daemon stopped")
+            self.sessions.unlock_dir()
         if self._watchdog_thread is not None:
             self._watchdog_thread.join(timeout=2)
         self.notifier.close()

@@ -43,25 +43,25 @@ class IpcServer:
         self._lock = threading.Lock()
         self._accept_thread: threading.Thread | None = None
 
-    def start(self) -> None:
-        """Bind and listen (mode ``socket_mode``). Raises OSError if the path is taken by a
-        live daemon or cannot be created."""
+    def bind(self) -> None:
+        """Bind and listen (mode ``socket_mode``); connections wait until ``serve()``.
+        Raises OSError if a live daemon owns the path or it cannot be created."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.exists() or self.path.is_symlink():
             if _socket_alive(self.path):
                 raise OSError(f"{self.path}: another daemon is already listening here")
             self.path.unlink()  # stale socket from a crashed daemon
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        # Create it with the final mode: no window where it is wider than configured.
-        old_umask = os.umask(0o777 & ~self.settings.socket_mode)
-        try:
-            sock.bind(str(self.path))
-        finally:
-            os.umask(old_umask)
+        # No umask games (process-wide, racy with other threads): the socket is created
+        # under the service's umask (UMask=0027 in lvdtd.service) and then set exactly.
+        sock.bind(str(self.path))
         os.chmod(self.path, self.settings.socket_mode)
         sock.listen(16)
         sock.settimeout(0.2)
         self._sock = sock
+
+    def serve(self) -> None:
+        """Start accepting clients (after the daemon's parts exist)."""
         self._accept_thread = threading.Thread(target=self._accept_loop, name="lvdtd-ipc",
                                                daemon=True)
         self._accept_thread.start()

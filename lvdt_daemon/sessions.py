@@ -7,6 +7,7 @@ A capture with no open session opens one automatically, named by date and time.
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import re
@@ -30,6 +31,7 @@ log = logging.getLogger(__name__)
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
 CLOSED_EVENT = "session_closed"
 STATE_FILE = "open-session"
+LOCK_FILE = ".lock"
 
 
 class SessionError(LvdtError, ValueError):
@@ -81,6 +83,26 @@ class SessionManager:
         self.sensor = sensor
         self.lock = threading.RLock()
         self.current: Session | None = None
+        self._lock_fd: int | None = None
+
+    def lock_dir(self) -> None:
+        """Take the log directory for this daemon (an flock on ``.lock``); raises
+        ``SessionError`` if another daemon holds it, ``OSError`` if it cannot be created."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.log_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o640)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise SessionError(
+                f"{self.log_dir}: another daemon is using this log directory"
+            ) from None
+        self._lock_fd = fd
+
+    def unlock_dir(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the flock
+            self._lock_fd = None
 
     def _path(self, name: str) -> Path:
         return self.log_dir / f"{name}.jsonl"
