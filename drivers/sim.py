@@ -78,7 +78,8 @@ class SimulatedAdc:
     given to ``set_position`` is held (initially the origin). ``noise_mm``: standard
     deviation of Gaussian noise added to each axis of xyz before conversion.
     ``full_scale_counts``: the ADC's symmetric range; beyond it a channel clips and its
-    saturation bit is set (the default fits the CAN layout's int16).
+    saturation bit is set (the default fits the CAN layout's int16). ``first_seq``: the
+    16-bit counter's first value (start near 65535 to exercise the wrap).
     """
 
     def __init__(
@@ -90,6 +91,7 @@ class SimulatedAdc:
         noise_mm: float = 0.0,
         seed: int = 0,
         full_scale_counts: int = 32767,
+        first_seq: int = 0,
     ) -> None:
         if not rate_hz > 0:
             raise ConfigError(f"rate_hz must be > 0, got {rate_hz}")
@@ -103,7 +105,7 @@ class SimulatedAdc:
         self._pushed = np.zeros(3)
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
-        self._seq = 0
+        self._seq = first_seq & 0xFFFF
         self._clear()
 
     def _clear(self) -> None:
