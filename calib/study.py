@@ -112,6 +112,8 @@ class StudySettings:
       table, inside the robot's body), for laser-tracker and validation configurations,
       joints uniform within the model's limits, shrunk about their middle by
       ``joint_range_scale``.
+    - ``joint_limit_scale``: the real robot's joint limits themselves (every pose: fixture
+      poses and workspace) shrunk about their middle (the paper gives no limits).
     - ``identification``: keyword arguments for ``calib.identify.identify``.
     """
 
@@ -124,6 +126,7 @@ class StudySettings:
     floor_z_mm: float = -300.0
     min_radius_mm: float = 400.0
     joint_range_scale: float = 1.0
+    joint_limit_scale: float = 1.0
     seed: int = 0
     identification: dict = field(default_factory=dict)
 
@@ -224,6 +227,19 @@ class Cell:
     @classmethod
     def ha06(cls) -> Cell:
         return cls(ha06_nominal(), ha06_real())
+
+    def with_limits_scaled(self, scale: float) -> Cell:
+        """The real robot's joint limits shrunk (scale < 1) about their middle."""
+        if scale == 1.0:
+            return self
+        if not 0.0 < scale <= 1.0:
+            raise CalibError(f"joint_limit_scale must be in (0, 1], got {scale}")
+        links = []
+        for link in self.real.links:
+            middle = (link.q_min_deg + link.q_max_deg) / 2.0
+            half = (link.q_max_deg - link.q_min_deg) / 2.0 * scale
+            links.append(replace(link, q_min_deg=middle - half, q_max_deg=middle + half))
+        return replace(self, real=replace(self.real, links=tuple(links)))
 
 
 def _trial_rng(settings: StudySettings, trial: int, stream: int) -> np.random.Generator:
@@ -438,7 +454,7 @@ def run_setups(
     on_trial: Callable[[Setup, int], None] | None = None,
 ) -> list[SetupResult]:
     """Every trial of every set-up; ``on_trial(setup, trial)`` after each (progress bars)."""
-    cell = cell or Cell.ha06()
+    cell = (cell or Cell.ha06()).with_limits_scaled(settings.joint_limit_scale)
     if settings.n_trials < 1:
         raise CalibError(f"n_trials must be at least 1, got {settings.n_trials}")
     results = [
@@ -481,7 +497,8 @@ def open_choices(settings: StudySettings) -> list[str]:
         f"fixture / sensor position: {list(settings.station_xyz_mm)} mm in the base frame, "
         f"axes parallel to the base's, pose known exactly (the paper's assumption)",
         f"ball centres: uniform in the 5 mm cube, {settings.margin_mm:g} mm clear of the walls",
-        "joint limits: those of calib/data/ha06_nominal.toml (the paper gives none)",
+        "joint limits: those of calib/data/ha06_nominal.toml (the paper gives none)"
+        + ("" if settings.joint_limit_scale == 1.0 else f", x{settings.joint_limit_scale:g}"),
         f"workspace (laser tracker, validation): joints uniform within the limits, tool point "
         f"above z = {settings.floor_z_mm:g} mm and {settings.min_radius_mm:g} mm off the "
         f"joint-1 axis",
@@ -582,10 +599,11 @@ def sweep_settings(
     orientation_ranges_deg: Sequence[float] = (10.0, 20.0, 30.0, 45.0, 60.0),
     pose_counts: Sequence[int] = (20, 50, 100),
     joint_range_scales: Sequence[float] = (0.5, 1.0),
+    joint_limit_scales: Sequence[float] = (0.75,),
 ) -> list[tuple[str, str, StudySettings]]:
     """``(choice, value, settings)`` for each point of the sensitivity sweep."""
     points = [
-        ("orientation range [deg]", f"{v:g}", replace(base, orientation_range_deg=v))
+        ("orientation range, deg", f"{v:g}", replace(base, orientation_range_deg=v))
         for v in orientation_ranges_deg
     ]
     points += [("poses", str(n), replace(base, n_poses=n)) for n in pose_counts]
@@ -596,6 +614,10 @@ def sweep_settings(
     points += [
         ("workspace joint ranges", f"x{k:g} of the limits", replace(base, joint_range_scale=k))
         for k in joint_range_scales
+    ]
+    points += [
+        ("joint limits (all poses)", f"x{k:g}", replace(base, joint_limit_scale=k))
+        for k in joint_limit_scales
     ]
     return points
 

@@ -84,6 +84,7 @@ def paper(
 ) -> None:
     """Tables 4 and 5 of the seed paper as a Monte Carlo, beside the paper's numbers."""
     from rich.console import Console
+    from rich.markup import escape
 
     from calib import study
 
@@ -113,7 +114,7 @@ def paper(
             table.add_column(column, justify="right", no_wrap=True)
         for r in results:
             table.add_row(
-                r.setup.label,
+                escape(r.setup.label),
                 f"{r.setup.sigma_mm:.3f}",
                 _cell(r, figures[0]),
                 f"{getattr(r.paper, paper_figures[0]):.4f}",
@@ -137,6 +138,7 @@ def sensitivity(
 ) -> None:
     """The paper's rows with one open choice changed at a time (mean validation error)."""
     from rich.console import Console
+    from rich.markup import escape
 
     from calib import study
 
@@ -152,8 +154,8 @@ def sensitivity(
         table.add_column(label, justify="right", no_wrap=True)
     for point in sweep:
         table.add_row(
-            point.choice,
-            point.value,
+            escape(point.choice),
+            escape(point.value),
             *(f"{r.mean('val_mean_mm'):.4f}" for r in point.results),
         )
     Console().print(table)
@@ -180,6 +182,7 @@ def beyond(
     Unknown station, K stations, seat plate, planned poses: mean validation error per set-up
     and pose count beside the laser tracker's."""
     from rich.console import Console
+    from rich.markup import escape
 
     from calib import study
 
@@ -212,7 +215,7 @@ def beyond(
                 r = by_count.get(n)
                 ratio = "" if r is None else f" ({r.mean('val_mean_mm') / reference:.1f}x)"
                 cells.append("" if r is None else f"{r.mean('val_mean_mm'):.4f}{ratio}")
-            table.add_row(label, *cells)
+            table.add_row(escape(label), *cells)
         console.print(table)
     console.print("Within 2x of the laser tracker (fewest poses tried that get there):")
     for a in result.answers():

@@ -9,6 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from calib import study
+from calib.errors import CalibError
+from calib.ik import joint_limits_rad
 from lvdt_daemon.cli.app import app
 
 SMALL = study.StudySettings(n_trials=3, n_poses=30, n_validation=20, seed=1)
@@ -66,6 +68,7 @@ def test_orientation_range_moves_the_small_region_methods_not_the_laser():
         orientation_ranges_deg=(10.0, 60.0),
         pose_counts=(),
         joint_range_scales=(),
+        joint_limit_scales=(),
     )[:2]
     assert (narrow.value, wide.value) == ("10", "60")
     rows = list(zip(narrow.results, wide.results, strict=True))
@@ -94,6 +97,21 @@ def test_beyond_runs_every_setup_and_answers_the_2x_question(tmp_path):
     json.dumps(result.as_dict())  # the saved payload is plain JSON
     png = study.plot_beyond(result, tmp_path / "beyond.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_narrowed_joint_limits_hold_for_every_simulated_pose():
+    settings = replace(SMALL, joint_limit_scale=0.6, orientation_range_deg=45.0, n_trials=1)
+    cell = study.Cell.ha06().with_limits_scaled(0.6)
+    q_min, q_max = joint_limits_rad(cell.real)
+    full_min, full_max = joint_limits_rad(study.Cell.ha06().real)
+    np.testing.assert_allclose(q_max - q_min, 0.6 * (full_max - full_min))
+    for setup in study.paper_setups():
+        data = study.simulate_setup(cell, setup, settings, 0)
+        assert np.all(data.q_rad >= q_min - 1e-12) and np.all(data.q_rad <= q_max + 1e-12)
+    q_val = study.validation_configurations(cell, settings, 0)
+    assert np.all(q_val >= q_min) and np.all(q_val <= q_max)
+    with pytest.raises(CalibError, match="joint_limit_scale must be in"):
+        study.Cell.ha06().with_limits_scaled(1.5)
 
 
 def test_unknown_station_is_identified_near_its_true_pose():
