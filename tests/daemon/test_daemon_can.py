@@ -65,6 +65,25 @@ class TestVirtualBus:
         # CAN carries int16 counts: same 76 nm resolution as the simulator's sensor.
         np.testing.assert_allclose(cap.xyz_mm, BALL_MM, atol=0.001)
 
+    def test_raw_recording_is_a_candump_log_of_what_was_received(self, short_dir):
+        import can
+
+        channel = self.channel()
+        with SimulatedCanDevice(make_adc(), interface=self.interface, channel=channel):
+            settings = settings_for(short_dir, can_interface=self.interface,
+                                    can_channel=channel)
+            with running_daemon(settings), Client(settings.daemon.socket) as client:
+                wait_connected(client)
+                info = client.session_open("can-raw", raw=True)
+                # Capture once the averaging window lies wholly after recording began.
+                start = client.status()["samples"]
+                wait_until(lambda: client.status()["samples"] > start + 300, what="samples")
+                record = client.capture(JOINTS)
+                client.session_close()
+        assert info["raw"].endswith("can-raw.log")
+        seqs = {m.data[6] for m in can.LogReader(info["raw"]) if not m.is_error_frame}
+        assert record["seq"][0] in seqs and record["seq"][1] in seqs
+
     def test_bus_off_is_a_device_loss_and_the_daemon_recovers(self, short_dir):
         channel = self.channel()
         adc = make_adc()

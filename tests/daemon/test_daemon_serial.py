@@ -183,6 +183,9 @@ def test_session_commands_through_lvdtctl(pty_daemon, tmp_path):
     assert cli("session", "station", "S2", "--socket", sock, "--xyz", "900,300,310",
                "--known").exit_code == 0
     assert cli("session", "note", "probe re-seated", "--socket", sock).exit_code == 0
+    # Capture once the averaging window lies wholly after raw recording began.
+    start = client.status()["samples"]
+    wait_until(lambda: client.status()["samples"] > start + 300, what="samples")
     joints = ",".join(map(str, JOINTS))
     r = cli("capture", "--socket", sock, "--joints", joints)
     assert r.exit_code == 1 and "name the station" in r.output
@@ -242,3 +245,26 @@ def test_a_plugged_in_source_factory_and_sensor(short_dir, pty_adc):
         client.capture(JOINTS)
         log = read_capture_log(daemon.sessions.current.path)
     assert log.header.sensor.serial == "SIM-1"
+
+
+def test_lost_samples_inside_the_window_block_a_clean_capture(pty_daemon):
+    daemon, client, adc, _ = pty_daemon
+    stop = threading.Event()
+
+    def drop_now_and_then():  # a flaky link: one sample lost every 20 ms
+        while not stop.wait(0.02):
+            adc.inject("drop")
+
+    dropper = threading.Thread(target=drop_now_and_then)
+    dropper.start()
+    try:
+        wait_until(lambda: client.status()["health"]["gap_events"] > 3, what="gaps")
+        with pytest.raises(ClientError, match="sequence gap"):
+            client.capture(JOINTS, timeout_s=0.4)
+        record = client.capture(JOINTS, force=True)
+    finally:
+        stop.set()
+        dropper.join()
+    assert record["flags"] == ["gap"]
+    # Once the link is clean again, a capture is clean.
+    assert client.capture(JOINTS)["flags"] == []
