@@ -93,7 +93,7 @@ def bench_serial(stream: bytes, decoder_cls, sensor: SensorModel) -> int:
     count = 0
     for i in range(0, len(stream), CHUNK):
         frames = decoder.feed(stream[i : i + CHUNK])
-        count += len(frames_to_samples(frames, sensor, 0, 0.0))
+        count += len(frames_to_samples(frames, sensor, 0, 0.0, by_device_clock=True))
     return count + len(decoder.finish())
 
 

@@ -126,7 +126,13 @@ class SerialSource(SampleSource):
                     self.raw_recorder.write_bytes(data)
                 frames = self._decoder.feed(data)
                 if frames:
-                    return frames_to_samples(frames, self.sensor, time.monotonic_ns(), time.time())
+                    return frames_to_samples(
+                        frames,
+                        self.sensor,
+                        time.monotonic_ns(),
+                        time.time(),
+                        by_device_clock=True,
+                    )
                 continue
             if remaining - (time.monotonic() - started) > _EARLY_EMPTY_S:
                 # Returned empty well before the timeout: the other end closed (EOF).

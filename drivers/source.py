@@ -9,7 +9,6 @@ it never spins. The transports are imported only when a source of that kind is o
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
 
@@ -61,23 +60,57 @@ class SampleSource(ABC):
         return f"<{type(self).__name__} {self.description}>"
 
 
+# A device-clock age beyond this means the clock reset or the frames are not one burst.
+MAX_DEVICE_AGE_US = 1_000_000
+
+
 def frames_to_samples(
-    frames: Iterable[Frame], sensor: SensorModel, host_monotonic_ns: int, wall_time: float
+    frames: list[Frame],
+    sensor: SensorModel,
+    host_monotonic_ns: int,
+    wall_time: float,
+    *,
+    by_device_clock: bool = False,
 ) -> list[Sample]:
-    """Stamp frames that arrived together with one receipt time and convert them to xyz."""
+    """Stamp frames that arrived together and convert them to xyz.
+
+    Plain: every frame gets the given receipt time. ``by_device_clock``: the last frame gets
+    it and each earlier one is dated back by the device clock (``device_time_us``, uint32
+    wrap handled), so samples read in one chunk keep their real spacing; an age beyond
+    ``MAX_DEVICE_AGE_US`` (a clock reset) falls back to the receipt time.
+    """
     convert = sensor.convert
-    return [
-        Sample(
-            f.seq,
-            f.device_time_us,
-            host_monotonic_ns,
-            wall_time,
-            f.counts,
-            f.status,
-            *convert(*f.counts),
+    if not by_device_clock or not frames or frames[-1].device_time_us is None:
+        return [
+            Sample(
+                f.seq,
+                f.device_time_us,
+                host_monotonic_ns,
+                wall_time,
+                f.counts,
+                f.status,
+                *convert(*f.counts),
+            )
+            for f in frames
+        ]
+    last_us = frames[-1].device_time_us
+    out = []
+    for f in frames:
+        age_us = (last_us - f.device_time_us) & 0xFFFFFFFF
+        if age_us > MAX_DEVICE_AGE_US:
+            age_us = 0
+        out.append(
+            Sample(
+                f.seq,
+                f.device_time_us,
+                host_monotonic_ns - age_us * 1000,
+                wall_time - age_us * 1e-6,
+                f.counts,
+                f.status,
+                *convert(*f.counts),
+            )
         )
-        for f in frames
-    ]
+    return out
 
 
 def open_serial_source(

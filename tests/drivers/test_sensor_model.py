@@ -177,3 +177,18 @@ def test_fit_rejects_degenerate_data():
         fit_sensor_model(flat * 1000, flat)
     with pytest.raises(FitError, match="shape"):
         fit_sensor_model(np.zeros((5, 2)), np.zeros((5, 2)))
+
+
+def test_samples_read_together_are_dated_back_by_the_device_clock():
+    sensor = SensorModel.identity()
+    frames = [
+        Frame(1, 0xFFFFF830, (0, 0, 0), 0),  # 2000 us before the wrap of the uint32 clock
+        Frame(2, 0x00000000, (0, 0, 0), 0),
+        Frame(3, 0x000003E8, (0, 0, 0), 0),
+    ]
+    samples = frames_to_samples(frames, sensor, 10_000_000, 100.0, by_device_clock=True)
+    assert [s.host_monotonic_ns for s in samples] == [7_000_000, 9_000_000, 10_000_000]
+    assert [s.wall_time for s in samples] == pytest.approx([99.997, 99.999, 100.0])
+    reset = [Frame(1, 5_000_000, (0, 0, 0), 0), Frame(2, 10, (0, 0, 0), 0)]
+    stamped = frames_to_samples(reset, sensor, 10_000_000, 100.0, by_device_clock=True)
+    assert [s.host_monotonic_ns for s in stamped] == [10_000_000, 10_000_000]
