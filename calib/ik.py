@@ -47,7 +47,7 @@ class IkResult:
         orientation_error_rad: ``(m,)`` final rotation angle between the last joint frame and
             the requested orientation, rad (zeros when no orientation was requested).
         at_limit: ``(m, n)`` True where a joint ends on one of its limits.
-        iterations: ``(m,)`` Newton iterations used per pose.
+        iterations: ``(m,)`` Newton iterations used per pose (both stages).
     """
 
     q_rad: np.ndarray
@@ -142,6 +142,7 @@ def solve_ik(
     q = np.clip(seed, q_min, q_max)
 
     rotation = None
+    first_stage = np.zeros(m, dtype=int)
     if target_rotation is not None:
         rotation = np.asarray(target_rotation, dtype=float)
         if rotation.shape == (3, 3):
@@ -149,7 +150,7 @@ def solve_ik(
         if rotation.shape != (m, 3, 3):
             raise CalibError(f"target_rotation must have shape ({m}, 3, 3) or (3, 3)")
         # Orientation only needs to be close: the position-only stage below polishes.
-        q, _, _ = _damped_newton(
+        q, first_stage, _ = _damped_newton(
             model,
             q,
             targets,
@@ -181,7 +182,7 @@ def solve_ik(
         position_error_mm=error,
         orientation_error_rad=orientation_error,
         at_limit=at_limit,
-        iterations=iterations,
+        iterations=iterations + first_stage,
     )
 
 
