@@ -133,15 +133,14 @@ class CanSource(SampleSource):
             if not messages:
                 return []
             out = self._to_samples(messages)
-            if health.bus_off != bus_off_before:
-                loss = DeviceLost(f"{self.description}: bus off", reason="bus_off")
+            if health.bus_off != bus_off_before and self._pending_loss is None:
                 health.disconnects += 1
-                if not out:
-                    raise loss
-                self._pending_loss = loss  # hand over what arrived first
-                return out
+                self._pending_loss = DeviceLost(f"{self.description}: bus off", reason="bus_off")
             if out:
-                return out
+                return out  # a pending loss is raised by the next read
+            if self._pending_loss is not None:
+                loss, self._pending_loss = self._pending_loss, None
+                raise loss
             wait = deadline - time.monotonic()
             if wait <= 0:
                 return []
@@ -153,16 +152,18 @@ class CanSource(SampleSource):
         if self._peer_closed is not None and self._peer_closed():
             self.health.disconnects += 1
             raise DeviceLost(f"{self.description}: the socketcand server closed", reason="eof")
+        messages: list[can.Message] = []
         try:
             msg = recv(timeout)
-            messages = []
             while msg is not None:
                 messages.append(msg)
                 if len(messages) >= MAX_BATCH:
                     break
                 msg = recv(0.0)
         except (can.CanOperationError, OSError) as exc:
-            raise self._lost(exc) from None
+            if not messages:
+                raise self._lost(exc) from None
+            self._pending_loss = self._lost(exc)  # hand over what arrived first
         if recorder is not None:
             for m in messages:
                 recorder.write_message(m)

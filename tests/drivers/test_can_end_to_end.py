@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import time
 from pathlib import Path
 
@@ -189,3 +190,37 @@ def test_socketcand_server_feeds_a_source_and_its_exit_is_device_lost(read_sampl
                 server.stop()
     finally:
         tap.shutdown()
+
+
+class _InterfaceGoesDown(can.BusABC):
+    """A bus whose interface is taken down after some messages: its receive fails the way
+    python-can's socketcan backend reports ``ip link set can0 down`` (ENETDOWN)."""
+
+    def __init__(self, messages: list[can.Message]) -> None:
+        self._messages = list(messages)
+        super().__init__(channel="down-test")
+
+    def _recv_internal(self, timeout):
+        if self._messages:
+            return self._messages.pop(0), False
+        raise can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("Network is down", errno.ENETDOWN)
+
+
+def test_interface_down_is_device_lost_enetdown():
+    from drivers.codecs.dbc import DbcCodec
+    from drivers.sample import Frame
+
+    codec = DbcCodec()
+    bus = _InterfaceGoesDown([codec.encode(Frame(k, None, (0, 0, 0), 0)) for k in range(3)])
+    try:
+        src = open_can_source(bus=bus)
+        assert [s.seq for s in src.read(0.1)] == [0, 1, 2]  # what arrived before it went down
+        with pytest.raises(DeviceLost) as lost:
+            src.read(0.1)
+        assert lost.value.reason == "enetdown"
+        assert src.health.disconnects == 1
+    finally:
+        bus.shutdown()
