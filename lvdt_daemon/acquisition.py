@@ -111,7 +111,9 @@ class Acquisition:
     ``state`` is ``"connecting"`` (first open not done yet), ``"connected"`` or
     ``"disconnected"``; ``reason`` the last loss reason. ``on_state(state, reason)`` is
     called from the acquisition thread on each change. ``heartbeat_ns`` advances when
-    samples arrive or when the thread is deliberately waiting to retry (the watchdog rule).
+    samples arrive, during a silence shorter than ``silent_timeout_s`` (which then becomes a
+    retry), and while deliberately waiting to retry: a wedged thread stops it (the
+    watchdog rule).
     """
 
     def __init__(
@@ -252,6 +254,10 @@ class Acquisition:
                     self._stop.wait(COALESCE_S)
             elif now - last_data > self.silent_timeout_s:
                 return f"silent: no samples for {now - last_data:.1f} s"
+            else:
+                # Waiting out a short silence is bounded by silent_timeout_s, after which we
+                # deliberately retry: the loop is alive, so the watchdog may be fed.
+                self.heartbeat_ns = time.monotonic_ns()
         return None
 
     def _lost(self, reason: str) -> None:

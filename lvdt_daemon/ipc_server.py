@@ -273,10 +273,12 @@ class ClientHandler:
             return
         try:
             reply = self._dispatch(req)
+        except ValidationError as exc:  # before ValueError: it is one, with a long message
+            problems = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}"
+                                 for e in exc.errors())
+            reply = self._error(f"invalid {req.cmd}: {problems}")
         except (LvdtError, CaptureLogError, ValueError) as exc:
             reply = self._error(str(exc))
-        except ValidationError as exc:
-            reply = self._error(f"invalid {req.cmd}: {exc.errors()[0]['msg']}")
         except OSError as exc:
             log.exception("I/O error serving %s", req.cmd)
             reply = self._error(f"daemon I/O error: {exc}")

@@ -153,7 +153,7 @@ class SessionManager:
                     f"session {self.current.name!r} is open; close it first"
                 )
             if name is None:
-                name = "auto-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+                name = self._free_auto_name()
                 auto = True
             if not NAME_RE.match(name):
                 raise SessionError(
@@ -180,6 +180,15 @@ class SessionManager:
             self._remember(name)
             log.info("opened session %s (%s)", name, mode)
             return self.current
+
+    def _free_auto_name(self) -> str:
+        # Named by date and time; a second one in the same second gets a suffix.
+        base = "auto-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+        name, k = base, 1
+        while self._path(name).exists():
+            k += 1
+            name = f"{base}-{k}"
+        return name
 
     def close(self, *, reason: str = "closed by client") -> dict:
         with self.lock:

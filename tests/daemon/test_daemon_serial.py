@@ -268,3 +268,12 @@ def test_lost_samples_inside_the_window_block_a_clean_capture(pty_daemon):
     assert record["flags"] == ["gap"]
     # Once the link is clean again, a capture is clean.
     assert client.capture(JOINTS)["flags"] == []
+
+
+def test_automatic_sessions_in_the_same_second_get_distinct_names(pty_daemon):
+    daemon, client, _, _ = pty_daemon
+    names = []
+    for _ in range(3):
+        client.capture(JOINTS)
+        names.append(client.session_close()["name"])
+    assert len(set(names)) == 3 and all(n.startswith("auto-") for n in names)
