@@ -243,6 +243,8 @@ class DbcCodec:
         sequence-gap and frame counters, exactly as ``decode`` would one by one.
         """
         n = len(payloads)
+        if self.length > 8:  # CAN FD payloads do not fit one 64-bit word: one by one
+            return self._decode_batch_slow(payloads)
         rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(n, self.length)
         if self.length < 8:  # widen to 8 bytes; big-endian fields move up by the padding
             rows = np.hstack([rows, np.zeros((n, 8 - self.length), dtype=np.uint8)])
@@ -268,17 +270,33 @@ class DbcCodec:
                     value = value.astype(np.int64)
                 raw = value
             columns.append(raw)
-        counts = np.stack(columns[:3], axis=1)
-        if columns[3] is not None:
-            seqs = columns[3].tolist()
+        return self._account(
+            np.stack(columns[:3], axis=1),
+            None if columns[3] is None else columns[3].tolist(),
+            None if columns[4] is None else columns[4].tolist(),
+        )
+
+    def _account(
+        self, counts: np.ndarray, seqs: list | None, statuses: list | None
+    ) -> tuple[np.ndarray, list, list]:
+        """Sequence gaps and frame count for a decoded batch; fill absent seq/status."""
+        n = len(counts)
+        if seqs is not None:
             self._seq.update_many(seqs)
         else:
             start = self._local_seq
             seqs = [(start + k) & 0xFFFF for k in range(n)]
             self._local_seq = (start + n) & 0xFFFF
-        statuses = columns[4].tolist() if columns[4] is not None else [0] * n
         self.health.frames += n
-        return counts, seqs, statuses
+        return counts, seqs, statuses if statuses is not None else [0] * n
+
+    def _decode_batch_slow(self, payloads: list[bytes]) -> tuple[np.ndarray, list, list]:
+        values = [self.decode_values(p) for p in payloads]
+        return self._account(
+            np.array([v[:3] for v in values]).reshape(-1, 3),
+            None if self.layouts[3] is None else [v[3] for v in values],
+            None if self.layouts[4] is None else [v[4] for v in values],
+        )
 
     def classify(self, msg: can.Message) -> bool:
         """True if ``msg`` is a sample message of the right length for ``decode_batch``;

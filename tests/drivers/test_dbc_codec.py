@@ -55,6 +55,8 @@ LAYOUTS = [
         "AI_SHORT",
         {"ch0": "s_x", "ch1": "s_y", "ch2": "s_z", "seq": "s_seq", "status": "s_status"},
     ),
+    # 12 bytes (CAN FD), 24-bit channels, no status signal.
+    (OTHER_DBC, "AI_FD", {"ch0": "fd_x", "ch1": "fd_y", "ch2": "fd_z", "seq": "fd_seq"}),
 ]
 
 
@@ -77,19 +79,19 @@ def cached_codec(index: int) -> DbcCodec:
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.binary(min_size=8, max_size=8))
+@given(st.binary(min_size=12, max_size=12))
 def test_fast_decoder_equals_cantools(data):
     for index in range(len(LAYOUTS)):
         codec = cached_codec(index)  # decode_values keeps no state
         reference = reference_message(index)
         payload = data[: reference.length]
         expected = reference.decode(payload, decode_choices=False)
-        names = [lay.name for lay in codec.layouts]
-        assert codec.decode_values(payload) == tuple(expected[n] for n in names)
+        names = [lay.name if lay else None for lay in codec.layouts]
+        assert codec.decode_values(payload) == tuple(expected.get(n) for n in names)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(0, len(LAYOUTS) - 1), st.lists(st.binary(min_size=8, max_size=8), max_size=40))
+@given(st.integers(0, len(LAYOUTS) - 1), st.lists(st.binary(min_size=12, max_size=12), max_size=40))
 def test_batch_decoder_equals_one_by_one(index, payloads):
     one, batch = layout_codec(index), layout_codec(index)
     payloads = [p[: one.length] for p in payloads]
