@@ -164,18 +164,22 @@ def _capture_plan(socket: Path, plan_path: Path, *, force: bool, tolerance: floa
 
     def ask(pose, k, m):
         planned = ",".join(f"{q:g}" for q in pose.joints_deg)
-        answer = typer.prompt(
-            f"pose {k}/{m} (#{pose.pose}): move the robot to {planned}; Enter to capture "
-            "with these joints, or type the controller's q1,...,qN; s skips, q quits",
-            default="", show_default=False,
-        ).strip()
-        if answer.lower() == "q":
-            raise StopPlan()
-        if answer.lower() == "s":
-            return None
-        if not answer:
-            return list(pose.joints_deg)
-        return list(parse_numbers(answer, count=len(pose.joints_deg), option="joints"))
+        while True:
+            answer = typer.prompt(
+                f"pose {k}/{m} (#{pose.pose}): move the robot to {planned}; Enter to capture "
+                "with these joints, or type the controller's q1,...,qN; s skips, q quits",
+                default="", show_default=False,
+            ).strip()
+            if answer.lower() == "q":
+                raise StopPlan()
+            if answer.lower() == "s":
+                return None
+            if not answer:
+                return list(pose.joints_deg)
+            try:
+                return list(parse_numbers(answer, count=len(pose.joints_deg), option="joints"))
+            except typer.BadParameter as exc:
+                typer.echo(f"  {exc.format_message()}; try again", err=True)
 
     def report(pose, k, m, record, error):
         if record is not None:

@@ -80,14 +80,16 @@ def _plan(tmp_path, n: int = 3):
 def test_plan_with_the_request_source_prompts_the_operator(pty_daemon, tmp_path):
     daemon, client, _, _ = pty_daemon
     plan, path = _plan(tmp_path)
-    # Pose 1: accept the planned joints; pose 2: skip; pose 3: type the controller's values.
+    # Pose 1: accept the planned joints; pose 2: skip; pose 3: a typo (5 values), then the
+    # controller's values.
     r = CliRunner().invoke(
         app, ["capture", "--plan", str(path), "--socket", str(daemon.settings.daemon.socket)],
-        input="\ns\n0,33.05,10,0,40,0\n",
+        input="\ns\n0,33.05,10,0,40\n0,33.05,10,0,40,0\n",
     )
     assert r.exit_code == 0, r.output
     assert "[1/3] pose 1: capture 1" in r.output and "[3/3] pose 3: capture 2" in r.output
     assert "2 of 3 poses captured, 1 not" in r.output
+    assert "expected 6 numbers, got 5; try again" in r.output
     log = read_capture_log(daemon.sessions.current.path)
     assert [c.tag for c in log.captures] == ["plan-ha06-s1-S1#1", "plan-ha06-s1-S1#3"]
     assert log.captures[0].joints_deg == list(plan.poses[0].joints_deg)
@@ -126,6 +128,18 @@ def test_plan_with_a_simulated_robot_waits_for_each_pose(short_dir, pty_adc, tmp
         assert "3 of 3 poses captured" in r.output
         log = read_capture_log(daemon.sessions.current.path)
     assert [c.joints_deg for c in log.captures] == [list(p.joints_deg) for p in plan.poses]
+
+
+def test_quitting_a_plan_keeps_what_was_captured(pty_daemon, tmp_path):
+    daemon, *_ = pty_daemon
+    _, path = _plan(tmp_path)
+    r = CliRunner().invoke(
+        app, ["capture", "--plan", str(path), "--socket", str(daemon.settings.daemon.socket)],
+        input="\nq\n",
+    )
+    assert r.exit_code == 0, r.output
+    assert "1 of 3 poses captured, 0 not (stopped)" in r.output
+    assert daemon.sessions.current.captures == 1
 
 
 def test_plan_for_another_robot_is_refused(pty_daemon, tmp_path):
