@@ -121,18 +121,22 @@ def wait_for_reading(
     *,
     force: bool = False,
     timeout_s: float | None = None,
+    cancelled=lambda: False,
 ) -> Reading:
     """Block until the live window is clean and return its average.
 
     With ``force``, a window that is only unsettled or has a gap is returned at once with
     ``flags`` set. Raises ``CaptureRejected`` if the sensor is disconnected, faulted, out of
-    range, silent, or not settled within ``timeout_s`` (default ``rules.settle_timeout_s``).
+    range, silent, or not settled within ``timeout_s`` (default ``rules.settle_timeout_s``),
+    or when ``cancelled()`` turns true (the daemon is stopping).
     """
     ring = acquisition.ring
     timeout_s = rules.settle_timeout_s if timeout_s is None else timeout_s
     deadline = time.monotonic() + timeout_s
     seen = ring.total
     while True:
+        if cancelled():
+            raise CaptureRejected("the daemon is stopping; nothing was recorded")
         if acquisition.state != "connected":
             why = f" ({acquisition.reason})" if acquisition.reason else ""
             raise CaptureRejected(f"sensor {acquisition.state}{why}; nothing was recorded")

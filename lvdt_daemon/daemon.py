@@ -377,7 +377,7 @@ class Daemon:
             xyz, extra = [0.0, 0.0, 0.0], {"n": 0}
         else:
             reading = wait_for_reading(self.acquisition, self.settings.capture, force=force,
-                                       timeout_s=timeout_s)
+                                       timeout_s=timeout_s, cancelled=self._stop.is_set)
             joints = self._joints_for(joints_deg, reading.mid_monotonic_ns)
             xyz = reading.xyz_mm
             extra = {"std_mm": reading.std_mm, "n": reading.n,
