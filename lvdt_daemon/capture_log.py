@@ -29,8 +29,9 @@ FORMAT = "lvdt-capture"
 VERSION = 1
 MODES = ("small_displacement", "single_point", "laser_tracker")
 Mode = Literal["small_displacement", "single_point", "laser_tracker"]
-# Flags a forced capture may carry (calibration skips flagged captures by default).
-KNOWN_FLAGS = ("unsettled", "gap", "out_of_range", "faulted", "stale_joints")
+# Flags the daemon puts on a forced capture (calibration skips flagged captures by default;
+# readers keep any other flag they meet).
+KNOWN_FLAGS = ("unsettled", "gap")
 
 
 class CaptureLogError(ValueError):

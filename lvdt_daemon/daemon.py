@@ -231,10 +231,6 @@ class Daemon:
         self.notifier.close()
         log.info("lvdtd stopped")
 
-    @property
-    def stopping(self) -> bool:
-        return self._stop.is_set()
-
     def thread_native_ids(self) -> list[int]:
         """Native ids of the daemon's threads (for CPU accounting in bench/daemon.py)."""
         ids = []

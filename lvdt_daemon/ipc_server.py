@@ -343,7 +343,6 @@ class ClientHandler:
         self._period = 1.0 / req.rate_hz
         self._next_tick = time.monotonic()
         self._last_total = self.daemon.ring.total
-        self._skipped_ticks = 0
         self._last_send = time.monotonic()
         with self._events_lock:
             self._device_events.clear()
@@ -361,7 +360,6 @@ class ClientHandler:
             return
         # Decimate: if we fell behind (slow client or busy host), skip the missed ticks.
         missed = int((now - self._next_tick) / self._period)
-        self._skipped_ticks += missed
         self._next_tick += (missed + 1) * self._period
         d = self.daemon
         if self._watch.stream == "status":
