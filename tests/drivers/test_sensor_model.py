@@ -192,3 +192,28 @@ def test_samples_read_together_are_dated_back_by_the_device_clock():
     reset = [Frame(1, 5_000_000, (0, 0, 0), 0), Frame(2, 10, (0, 0, 0), 0)]
     stamped = frames_to_samples(reset, sensor, 10_000_000, 100.0, by_device_clock=True)
     assert [s.host_monotonic_ns for s in stamped] == [10_000_000, 10_000_000]
+
+
+def test_fit_from_the_simulator_recovers_its_true_sensor(skewed_sensor):
+    """The calibration workflow: hold the ball at known positions (a micrometer stage),
+    record the counts the simulated hardware sends, fit, and read new positions back."""
+    from drivers.sim import SimulatedAdc
+
+    adc = SimulatedAdc(skewed_sensor, noise_mm=0.001, seed=2)
+    grid = np.array([[x, y, z] for x in (-2, 0, 2) for y in (-2, 0, 2) for z in (-2, 0, 2)])
+    counts = []
+    for k, xyz in enumerate(grid):
+        adc.set_position(xyz)
+        frames = [adc.tick((k * 20 + j) / 1000).frame for j in range(20)]
+        counts.append(np.mean([f.counts for f in frames], axis=0))  # average, as a capture does
+    model, report = fit_sensor_model(np.array(counts), grid.astype(float), serial="FIT-SIM")
+    assert report.rms_residual_mm < 0.001
+    probe = np.array([[1.3, -0.7, 2.2], [-2.1, 1.9, -0.4]])
+    adc.set_position(probe[0])
+    c0 = np.mean([adc.tick(1.0 + j / 1000).frame.counts for j in range(50)], axis=0)
+    adc.set_position(probe[1])
+    c1 = np.mean([adc.tick(2.0 + j / 1000).frame.counts for j in range(50)], axis=0)
+    np.testing.assert_allclose(model.counts_to_xyz([c0, c1])[0], probe, atol=0.001)
+    # The nominal file, by contrast, is off by the true sensor's gain and misalignment.
+    nominal, _ = SensorModel.identity().counts_to_xyz([c0, c1])
+    assert np.abs(nominal - probe).max() > 0.02
