@@ -249,7 +249,7 @@ class CaptureLogWriter:
         self._header = header
         self._last_id = -1
         if _resume:
-            self._file = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CLOEXEC)
             return
         if header.format != FORMAT or _major(header.version) != VERSION:
             raise CaptureLogError(f"{self.path}: can only write {FORMAT} version {VERSION}")
@@ -257,7 +257,9 @@ class CaptureLogWriter:
             if st.plate is not None and st.plate not in header.plates:
                 raise CaptureLogError(f"{self.path}: station {sid!r} names unknown plate")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115
+        # A raw descriptor, no userspace buffer: a failed write leaves nothing pending.
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND
+                           | os.O_CLOEXEC, 0o666)
         _fsync_dir(self.path.parent)
         self._write(_dump(header))
 
@@ -293,14 +295,27 @@ class CaptureLogWriter:
 
     @property
     def closed(self) -> bool:
-        return self._file.closed
+        return self._fd is None
 
     def _write(self, line: str) -> None:
-        if self._file.closed:
+        if self._fd is None:
             raise CaptureLogError(f"{self.path}: log is closed")
-        self._file.write(line)
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        fd = self._fd
+        data = line.encode("utf-8")
+        start = os.lseek(fd, 0, os.SEEK_END)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        except OSError:
+            # Disk full or I/O error: take back the partial line so the next one does not
+            # land after a fragment (which would make the file unreadable), then re-raise.
+            try:
+                os.ftruncate(fd, start)
+            except OSError:
+                pass
+            raise
 
     def add_station(self, station_id: str, station: Station) -> None:
         """Declare a station after the header (must precede its first capture)."""
@@ -338,8 +353,9 @@ class CaptureLogWriter:
         return ev
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.close()
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self) -> CaptureLogWriter:
         return self

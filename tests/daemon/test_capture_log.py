@@ -267,3 +267,29 @@ def test_bad_csv_names_file_line_and_column(tmp_path, csv_text, message):
     with pytest.raises(CaptureLogError) as err:
         read_csv_captures(path)
     assert str(path) in str(err.value) and message in str(err.value)
+
+
+def test_a_failed_write_leaves_no_fragment(tmp_path):
+    # A disk that fills up mid-line (RLIMIT_FSIZE in a child process makes writes fail with
+    # EFBIG): the failing append raises, and the file still reads back whole.
+    path = tmp_path / "s.jsonl"
+    script = f"""
+import resource, signal
+from lvdt_daemon.capture_log import Capture, CaptureLogWriter, Header, Station
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+w = CaptureLogWriter({str(path)!r}, Header(stations={{"S1": Station()}}))
+cap = lambda i, tag: Capture(id=i, station="S1", joints_deg=[0.0] * 6,
+                             xyz_mm=[0.1, 0.2, 0.3], tag=tag)
+w.append_capture(cap(1, "x"))
+resource.setrlimit(resource.RLIMIT_FSIZE, (w.path.stat().st_size + 300,) * 2)
+try:
+    w.append_capture(cap(2, "y" * 500))
+except OSError as exc:
+    print("failed", exc.errno)
+w.append_capture(cap(3, "z"))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("failed")
+    log = read_capture_log(path)
+    assert [c.id for c in log.captures] == [1, 3] and log.warnings == []
