@@ -11,6 +11,7 @@ so no command prints a traceback for bad input.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 import typer
@@ -58,10 +59,22 @@ def format_user_error(exc: BaseException) -> str:
     return str(exc) or type(exc).__name__
 
 
+_EXIT_BROKEN_PIPE = 141  # what a shell reports for a process killed by SIGPIPE
+
+
+def _silence_stdout() -> None:
+    """The reader of our output went away (``lvdtctl ... | head``): say nothing more."""
+    # Point stdout at /dev/null so the interpreter's final flush cannot fail again.
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
 class _LvdtGroup(TyperGroup):
     def invoke(self, ctx):  # type: ignore[override]
         try:
             return super().invoke(ctx)
+        except BrokenPipeError:
+            _silence_stdout()
+            raise typer.Exit(code=_EXIT_BROKEN_PIPE) from None
         except user_error_types() as exc:
             typer.echo(f"error: {format_user_error(exc)}", err=True)
             raise typer.Exit(code=1) from None
@@ -82,4 +95,8 @@ for _module in COMMAND_MODULES:
 
 def main() -> None:
     """Console-script entry point."""
-    sys.exit(app())
+    try:
+        sys.exit(app())
+    except BrokenPipeError:
+        _silence_stdout()
+        sys.exit(_EXIT_BROKEN_PIPE)
