@@ -8,6 +8,7 @@ SocketCAN (python-can's habit).
 from __future__ import annotations
 
 import itertools
+import json
 import socket
 
 import numpy as np
@@ -81,7 +82,13 @@ class TestVirtualBus:
                 record = client.capture(JOINTS)
                 client.session_close()
         assert info["raw"].endswith("can-raw.log")
-        seqs = {m.data[6] for m in can.LogReader(info["raw"]) if not m.is_error_frame}
+        # A candump log: python-can reads it, and so does 'lvdtctl decode'.
+        assert sum(1 for m in can.LogReader(info["raw"]) if not m.is_error_frame) > 300
+        r = CliRunner().invoke(app, ["decode", info["raw"], "--sensor",
+                                     str(settings.device.sensor)])
+        assert r.exit_code == 0, r.output
+        seqs = {json.loads(line)["seq"] for line in r.stdout.splitlines()
+                if line.startswith("{")}
         assert record["seq"][0] in seqs and record["seq"][1] in seqs
 
     def test_bus_off_is_a_device_loss_and_the_daemon_recovers(self, short_dir):

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from drivers.codecs.binary import BinaryDecoder
 from drivers.sim import SimulatedPtyDevice
 from lvdt_daemon.capture_log import read_capture_log
 from lvdt_daemon.cli.app import app
@@ -206,9 +205,12 @@ def test_session_commands_through_lvdtctl(pty_daemon, tmp_path):
     log = read_capture_log(entry["path"])
     assert log.stations["S1"].rpy_deg == [0, 0, 90] and log.stations["S2"].known
     assert log.notes[0].text == "probe re-seated"
-    # The raw recording replays through the binary codec: every captured seq is in it.
-    raw = (daemon.settings.daemon.log_dir / "cell-a.raw").read_bytes()
-    seqs = {f.seq for f in BinaryDecoder().feed(raw)}
+    # The raw recording replays through 'lvdtctl decode': every captured sample is in it.
+    raw = daemon.settings.daemon.log_dir / "cell-a.raw"
+    r = cli("decode", str(raw), "--sensor", str(daemon.settings.device.sensor),
+            "--protocol", "binary")
+    assert r.exit_code == 0, r.output
+    seqs = {json.loads(line)["seq"] for line in r.stdout.splitlines() if line.startswith("{")}
     assert all(c.seq[0] in seqs and c.seq[1] in seqs for c in log.captures)
     # export the session to CSV and back
     out = tmp_path / "cell-a.csv"
