@@ -1,14 +1,10 @@
 """The CLI's shared error handling: one line and exit 1 for user errors, silence on EPIPE."""
 
-import subprocess
-import sys
-from pathlib import Path
-
+import typer
 from typer.testing import CliRunner
 
 from lvdt_daemon.cli import app
-
-LVDTCTL = str(Path(sys.executable).with_name("lvdtctl"))
+from lvdt_daemon.cli.app import _LvdtGroup
 
 
 def test_missing_file_is_one_line_and_exit_1(tmp_path):
@@ -19,12 +15,17 @@ def test_missing_file_is_one_line_and_exit_1(tmp_path):
 
 
 def test_reader_closing_the_pipe_is_not_an_error():
-    # stdout is closed before the child writes its help: the write fails with EPIPE.
-    proc = subprocess.Popen(
-        [LVDTCTL, "calibrate", "--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
-    )
-    proc.stdout.close()
-    stderr = proc.stderr.read().decode()
-    proc.wait(timeout=60)
-    assert "Traceback" not in stderr
-    assert "error" not in stderr.lower()
+    # What `lvdtctl export ... | head` does to a command that prints with typer.echo.
+    probe = typer.Typer(cls=_LvdtGroup)
+
+    @probe.command()
+    def flood() -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    @probe.command()
+    def other() -> None:  # a second command, so `flood` is a subcommand as in lvdtctl
+        pass
+
+    result = CliRunner().invoke(probe, ["flood"])
+    assert result.exit_code == 141
+    assert "error" not in result.output.lower()

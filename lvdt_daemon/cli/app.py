@@ -65,7 +65,10 @@ _EXIT_BROKEN_PIPE = 141  # what a shell reports for a process killed by SIGPIPE
 def _silence_stdout() -> None:
     """The reader of our output went away (``lvdtctl ... | head``): say nothing more."""
     # Point stdout at /dev/null so the interpreter's final flush cannot fail again.
-    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):  # stdout is not a real file (tests)
+        pass
 
 
 class _LvdtGroup(TyperGroup):
