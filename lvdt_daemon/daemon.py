@@ -69,6 +69,7 @@ def default_source_factory(settings: Settings, sensor) -> Callable[[], object]:
                 sensor=sensor,
                 dbc=dev.dbc,
                 message=dev.can_message,
+                signals=dev.can_signals,
                 bitrate=dev.can_bitrate,
             )
 

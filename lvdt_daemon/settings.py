@@ -48,7 +48,19 @@ class DeviceSettings(_Section):
     can_bitrate: int | None = Field(default=None, gt=0)
     dbc: Path | None = None
     can_message: str | None = None
+    # Signal names in your own DBC, by role: ch0, ch1, ch2 (required), seq, status.
+    can_signals: dict[str, str] | None = None
     sensor: Path | None = None
+
+    @field_validator("can_signals")
+    @classmethod
+    def _known_roles(cls, v: dict[str, str] | None) -> dict[str, str] | None:
+        from drivers.codecs.dbc import ROLES
+
+        unknown = sorted(set(v or {}) - set(ROLES))
+        if unknown:
+            raise ValueError(f"unknown signal roles {unknown}; the roles are {list(ROLES)}")
+        return v
 
     @property
     def transport(self) -> Literal["serial", "can"]:

@@ -68,13 +68,13 @@ def make_adc(*, rate_hz: float = 1000.0, position=None) -> SimulatedAdc:
     return adc
 
 
-def settings_for(directory: Path, **overrides):
+def settings_for(directory: Path, *, config_file: Path | None = None, **overrides):
     """Settings for a daemon in ``directory``, reading the simulator's sensor from a file."""
     sensor = directory / "sensor.toml"
     sensor.write_text(DAEMON_SENSOR.to_toml())
     values = {"socket": str(directory / "lvdtd.sock"), "log_dir": str(directory / "logs"),
               "sensor": str(sensor), **FAST, **overrides}
-    return load_settings(None, env={}, overrides=values)
+    return load_settings(config_file, env={}, overrides=values)
 
 
 @contextlib.contextmanager

@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import json
 import socket
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -109,6 +110,25 @@ class TestVirtualBus:
         assert [c.tag for c in log.captures] == ["before", "after"]
         lost = [e for e in log.events if e.event == "disconnected"]
         assert lost and "bus_off" in lost[0].reason
+
+    def test_the_users_own_dbc_named_in_the_config_file(self, short_dir):
+        # Another ID, big-endian, scaled signals with other names (tests/drivers/data).
+        dbc = Path(__file__).parents[1] / "drivers" / "data" / "other_adc.dbc"
+        signals = {"ch0": "ai_x", "ch1": "ai_y", "ch2": "ai_z", "seq": "counter",
+                   "status": "flags"}
+        config = short_dir / "lvdtd.toml"
+        config.write_text(
+            f'[device]\ndbc = "{dbc}"\ncan_message = "AI_PDO"\ncan_signals = {{ '
+            + ", ".join(f'{role} = "{name}"' for role, name in signals.items()) + " }\n")
+        channel = self.channel()
+        with SimulatedCanDevice(make_adc(), interface=self.interface, channel=channel,
+                                dbc=dbc, message="AI_PDO", signals=signals):
+            settings = settings_for(short_dir, config_file=config,
+                                    can_interface=self.interface, can_channel=channel)
+            with running_daemon(settings), Client(settings.daemon.socket) as client:
+                wait_connected(client)
+                record = client.capture(JOINTS)
+        np.testing.assert_allclose(record["xyz_mm"], BALL_MM, atol=0.001)
 
     def test_capture_fails_clearly_when_the_bus_is_silent(self, short_dir):
         channel = self.channel()

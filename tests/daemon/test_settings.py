@@ -50,6 +50,8 @@ def test_priority_file_then_environment_then_options(tmp_path):
         ("", {}, {"joint_source": "telepathy"}, "(from option --joint-source)"),
         ("", {}, {"colour": "red"}, "unknown setting 'colour'"),
         ("[daemon]\nsocket_mode = 0o1777\n", {}, {}, "daemon.socket_mode"),
+        ('[device]\ncan_signals = { x = "ai_x" }\n', {}, {},
+         "device.can_signals: Value error, unknown signal roles ['x']"),
     ],
 )
 def test_errors_name_the_field_and_its_source(tmp_path, toml, env, overrides, message):
