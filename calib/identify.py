@@ -175,7 +175,14 @@ def _damped(
         d = np.sqrt(np.diag(gram))
         d = np.where(d > 0, d, 1.0)
         # dx = -(Hs^T Hs + lambda I)^-1 Hs^T r, scaled coordinates (r = measured - computed).
-        step_scaled = -np.linalg.solve(gram / np.outer(d, d) + lam * eye, (j.T @ r) / d)
+        normal = gram / np.outer(d, d)
+        grad_scaled = (j.T @ r) / d
+        step_scaled = -np.linalg.solve(normal + lam * eye, grad_scaled)
+        # The linear model's predicted cost drop; when even that is negligible the minimum
+        # is reached, and evaluating the trial point (the costliest part) would be wasted.
+        predicted = -(grad_scaled @ step_scaled) - 0.5 * step_scaled @ normal @ step_scaled
+        if predicted <= ftol * costs[-1]:
+            return done(it - 1, True, f"predicted drop below {ftol:g} after {it - 1} iterations")
         step = step_scaled / d
         res_new, jac_new = unknowns.residuals(x + step)
         cost_new = 0.5 * float(res_new.ravel() @ res_new.ravel())
