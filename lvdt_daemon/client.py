@@ -9,6 +9,7 @@ failure, the daemon's error replies included, raises ``ClientError`` with the re
 from __future__ import annotations
 
 import json
+import math
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +22,16 @@ DEFAULT_SOCKET = Path("/run/lvdt/lvdtd.sock")
 
 class ClientError(LvdtError):
     """The daemon refused a request or cannot be reached; the message says why."""
+
+
+def _numbers(values, field: str) -> list[float]:
+    """``values`` as floats; ``ClientError`` naming ``field[i]`` for NaN/Infinity (JSON has
+    none, so they could not even be sent)."""
+    out = [float(v) for v in values]
+    for i, v in enumerate(out):
+        if not math.isfinite(v):
+            raise ClientError(f"{field}[{i}] is {v}: every value must be a finite number")
+    return out
 
 
 class _Connection:
@@ -75,7 +86,11 @@ class _Connection:
 
     def send(self, message: dict) -> None:
         try:
-            self.sock.sendall(protocol.encode(message))
+            data = protocol.encode(message)
+        except ValueError as exc:  # NaN/Infinity somewhere the callers did not check
+            raise ClientError(f"cannot send the {message.get('cmd')} request: {exc}") from None
+        try:
+            self.sock.sendall(data)
         except OSError as exc:
             raise ClientError(f"lost the connection to the daemon: {exc}") from None
 
@@ -134,7 +149,7 @@ class Client:
         timeout_s: float | None = None,
     ) -> dict:
         """One capture; returns the log record written (fsync'ed before this returns)."""
-        joints = None if joints_deg is None else [float(q) for q in joints_deg]
+        joints = None if joints_deg is None else _numbers(joints_deg, "joints_deg")
         wait = (timeout_s or 600.0) + self.timeout_s
         reply = self.request("capture", wait_s=wait, joints_deg=joints, station=station,
                              tag=tag, force=force or None, timeout_s=timeout_s)
@@ -143,6 +158,10 @@ class Client:
     def session_open(self, name: str | None = None, *, mode: str = "small_displacement",
                      robot: str | None = None, stations: dict | None = None,
                      raw: bool = False) -> dict:
+        for sid, spec in (stations or {}).items():
+            for key in ("xyz_mm", "rpy_deg"):
+                if spec.get(key) is not None:
+                    _numbers(spec[key], f"stations.{sid}.{key}")
         return self.request("session_open", name=name, mode=mode, robot=robot,
                             stations=stations or None, raw=raw or None)["session"]
 
@@ -155,8 +174,8 @@ class Client:
     def session_station(self, station: str, *, xyz_mm=None, rpy_deg=None,
                         known: bool = False) -> dict:
         return self.request("session_station", station=station,
-                            xyz_mm=None if xyz_mm is None else [float(v) for v in xyz_mm],
-                            rpy_deg=None if rpy_deg is None else [float(v) for v in rpy_deg],
+                            xyz_mm=None if xyz_mm is None else _numbers(xyz_mm, "xyz_mm"),
+                            rpy_deg=None if rpy_deg is None else _numbers(rpy_deg, "rpy_deg"),
                             known=known)["session"]
 
     def note(self, text: str) -> dict:

@@ -279,3 +279,22 @@ def test_automatic_sessions_in_the_same_second_get_distinct_names(pty_daemon):
         client.capture(JOINTS)
         names.append(client.session_close()["name"])
     assert len(set(names)) == 3 and all(n.startswith("auto-") for n in names)
+
+
+def test_non_finite_numbers_on_the_command_line_are_one_line_errors(pty_daemon):
+    daemon, client, _, _ = pty_daemon
+    sock = str(daemon.settings.daemon.socket)
+    r = cli("capture", "--socket", sock, "--joints", "0,30,nan,0,40,0")
+    assert r.exit_code == 1 and not isinstance(r.exception, ValueError), r.exception
+    assert r.output.strip() == "error: joints_deg[2] is nan: every value must be a finite number"
+    assert daemon.sessions.current is None  # nothing was written
+    client.session_open("cell-b")
+    r = cli("session", "station", "S2", "--socket", sock, "--xyz", "1000,inf,300")
+    assert r.exit_code == 1 and not isinstance(r.exception, ValueError), r.exception
+    assert r.output.strip() == "error: xyz_mm[1] is inf: every value must be a finite number"
+    assert client.status()["session"]["stations"] == []
+    r = cli("session", "close", "--socket", sock)
+    r = cli("session", "open", "cell-c", "--socket", sock, "--station", "A", "--rpy", "0,nan,0")
+    assert r.output.strip() == ("error: stations.A.rpy_deg[1] is nan: every value must be a "
+                                "finite number")
+    assert client.status()["session"] is None
