@@ -7,6 +7,8 @@ message timestamps as ``wall_time``.
 
 from __future__ import annotations
 
+import struct
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -71,7 +73,11 @@ def decode_can_log(
     counters go to ``codec.health``. Only ``.blf`` keeps an error frame's class: python-can
     writes ``.log``/``.asc`` error frames without it, so bus-off shows as an error frame."""
     import can
+    from can.io.blf import BLFParseError
 
+    # What python-can's readers raise on a damaged file (blf: a short header, a bad object
+    # or a broken zlib block; log/asc: a line that does not split or parse).
+    damaged = (ValueError, IndexError, UnicodeDecodeError, struct.error, zlib.error, BLFParseError)
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"{path}: no such file")
@@ -79,8 +85,8 @@ def decode_can_log(
         # ASC stores times relative to its header's start date; ask for absolute ones.
         options = {"relative_timestamp": False} if path.suffix.lower() == ".asc" else {}
         reader = can.LogReader(path, **options)
-    except ValueError as exc:  # unknown suffix
-        raise ConfigError(f"{path}: {exc}") from None
+    except damaged as exc:  # unknown suffix, or a blf header that is not one
+        raise ConfigError(f"{path}: not a readable CAN log: {exc or type(exc).__name__}") from None
     convert = sensor.convert
     batch: list[Sample] = []
     try:
@@ -102,8 +108,8 @@ def decode_can_log(
             if len(batch) >= 4096:
                 yield batch
                 batch = []
-    except (ValueError, IndexError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not a readable CAN log: {exc}") from None
+    except damaged as exc:
+        raise ConfigError(f"{path}: not a readable CAN log: {exc or type(exc).__name__}") from None
     finally:
         reader.stop()
     yield batch

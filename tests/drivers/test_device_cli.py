@@ -96,6 +96,25 @@ def test_decode_errors_are_one_line(tmp_path):
     assert "Traceback" not in result.output
 
 
+def test_damaged_can_logs_are_one_line_errors(tmp_path):
+    good = tmp_path / "bus.blf"
+    codec = DbcCodec()
+    with can.Logger(good) as logger:
+        for frame in FRAMES:
+            logger.on_message_received(codec.encode(frame))
+    cut = tmp_path / "cut.blf"
+    cut.write_bytes(good.read_bytes()[:50])  # a copy that stopped inside the header
+    garbage = tmp_path / "junk.blf"
+    garbage.write_bytes(b"not a blf file\n")
+    bad_line = tmp_path / "bus.log"
+    bad_line.write_text("(1700000000.000000) vcan0 181#0001\ngarbage\n")
+    for path in (cut, garbage, bad_line):
+        result = run("decode", str(path))
+        assert result.exit_code == 1, result.output
+        assert f"error: {path}: not a readable CAN log" in result.stderr
+        assert "Traceback" not in result.output
+
+
 def _start(*args: str) -> tuple[subprocess.Popen, list[str]]:
     proc = subprocess.Popen(
         [
