@@ -54,9 +54,13 @@ class IpcServer:
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         # No umask games (process-wide, racy with other threads): the socket is created
         # under the service's umask (UMask=0027 in lvdtd.service) and then set exactly.
-        sock.bind(str(self.path))
-        os.chmod(self.path, self.settings.socket_mode)
-        sock.listen(16)
+        try:
+            sock.bind(str(self.path))
+            os.chmod(self.path, self.settings.socket_mode)
+            sock.listen(16)
+        except OSError as exc:  # bind's errors do not name the path (nor does "too long")
+            sock.close()
+            raise LvdtError(f"{self.path}: cannot listen here: {exc.strerror or exc}") from None
         sock.settimeout(0.2)
         self._sock = sock
 

@@ -69,3 +69,14 @@ def test_clients_beyond_the_limit_are_told_why(short_dir, pty_adc):
                 return False
 
         wait_until(served, what="a freed client slot")
+
+
+def test_a_socket_that_cannot_be_created_is_named_in_one_line(short_dir, pty_adc):
+    _, device = pty_adc
+    long_socket = short_dir / ("s" * 120 + ".sock")  # beyond AF_UNIX's 107 bytes
+    r = CliRunner().invoke(app, ["daemon", "--port", str(device.path), "--socket",
+                                 str(long_socket), "--log-dir", str(short_dir / "logs")])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    errors = [line for line in r.output.splitlines() if line.startswith("error:")]
+    assert errors == [f"error: {long_socket}: cannot listen here: AF_UNIX path too long"]
+    assert not (short_dir / "logs").exists()  # failed before touching the log directory
