@@ -13,7 +13,6 @@ variable, or the option).
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -33,7 +32,9 @@ class SettingsError(LvdtError, ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    # NaN passes no bound check's words ("should be <= 60") and inf slips past the fields
+    # with only a lower bound: refuse both up front, for every section.
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class DeviceSettings(_Section):
@@ -132,14 +133,6 @@ class Settings(BaseModel):
     capture: CaptureSettings = Field(default_factory=CaptureSettings)
     joints: JointSettings = Field(default_factory=JointSettings)
     session: SessionSettings = Field(default_factory=SessionSettings)
-
-    @field_validator("capture")
-    @classmethod
-    def _finite(cls, v: CaptureSettings) -> CaptureSettings:
-        for name, value in v.model_dump().items():
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ValueError(f"{name} must be finite")
-        return v
 
 
 def field_section() -> dict[str, str]:

@@ -52,6 +52,12 @@ def test_priority_file_then_environment_then_options(tmp_path):
         ("[daemon]\nsocket_mode = 0o1777\n", {}, {}, "daemon.socket_mode"),
         ('[device]\ncan_signals = { x = "ai_x" }\n', {}, {},
          "device.can_signals: Value error, unknown signal roles ['x']"),
+        ("[capture]\nsettle_window_s = nan\n", {}, {},
+         "capture.settle_window_s: Input should be a finite number"),
+        ("", {"LVDT_SILENT_TIMEOUT_S": "inf"}, {},
+         "daemon.silent_timeout_s: Input should be a finite number"),
+        ("", {"LVDT_JOINT_MAX_AGE_S": "inf"}, {},  # only a lower bound: inf was accepted
+         "joints.joint_max_age_s: Input should be a finite number"),
     ],
 )
 def test_errors_name_the_field_and_its_source(tmp_path, toml, env, overrides, message):
