@@ -10,6 +10,7 @@ ADC's rate.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import os
@@ -315,9 +316,20 @@ class SimulatedPtyDevice:
             self._master, self._slave, self._slave_name = master, slave, name
         if self.link_path is not None:
             tmp = self.link_path.with_name(self.link_path.name + ".tmp")
-            tmp.unlink(missing_ok=True)
-            os.symlink(name, tmp)
-            os.replace(tmp, self.link_path)  # atomic: the link never dangles mid-replug
+            try:
+                tmp.unlink(missing_ok=True)
+                os.symlink(name, tmp)
+                os.replace(tmp, self.link_path)  # atomic: the link never dangles mid-replug
+            except OSError as exc:
+                with self._lock:
+                    self._master = self._slave = self._slave_name = None
+                os.close(master)
+                os.close(slave)
+                with contextlib.suppress(OSError):
+                    tmp.unlink(missing_ok=True)
+                raise ConfigError(
+                    f"{self.link_path}: cannot create the link to {name}: {exc.strerror}"
+                ) from None
 
     def unplug(self) -> None:
         """Pull the cable: close the pty and remove the link."""
@@ -376,6 +388,16 @@ class SimulatedPtyDevice:
         self.stop()
 
 
+def open_bus(interface: str, channel: str) -> can.BusABC:
+    """``can.Bus(interface=..., channel=...)``; ``ConfigError`` naming both if it fails."""
+    import can
+
+    try:
+        return can.Bus(interface=interface, channel=channel)
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise ConfigError(f"CAN {interface}:{channel}: cannot open bus: {exc}") from None
+
+
 class SimulatedCanDevice:
     """The ADC on a python-can bus: one message per sample, through the DBC layout.
 
@@ -413,10 +435,8 @@ class SimulatedCanDevice:
         return self._bus
 
     def start(self) -> SimulatedCanDevice:
-        import can
-
         if self._bus is None:
-            self._bus = can.Bus(interface=self.interface, channel=self.channel)
+            self._bus = open_bus(self.interface, self.channel)
         self._thread = _TickThread(self.adc, self._emit, name=f"sim-can-{self.channel}")
         self._thread.start()
         return self

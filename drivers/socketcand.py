@@ -18,6 +18,8 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
+from drivers.errors import ConfigError
+
 if TYPE_CHECKING:
     import can
 
@@ -83,7 +85,13 @@ class SocketcandServer:
         self._threads: list[threading.Thread] = []
 
     def start(self) -> SocketcandServer:
-        listener = socket.create_server((self.host, self._requested_port))
+        try:
+            listener = socket.create_server((self.host, self._requested_port))
+        except (OSError, OverflowError) as exc:  # port in use, or not a port number
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise ConfigError(
+                f"socketcand {self.host}:{self._requested_port}: cannot listen: {reason}"
+            ) from None
         listener.settimeout(0.2)
         self._listener = listener
         self.port = listener.getsockname()[1]

@@ -76,7 +76,7 @@ def parse_xyz(text: str, option: str) -> tuple[float, float, float]:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if len(values) != 3:
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise typer.BadParameter(f"expected X,Y,Z in mm, got {text!r}", param_hint=option)
     return values  # type: ignore[return-value]
 
@@ -251,12 +251,14 @@ def simulate_device(
     ] = 0.0,
 ) -> None:
     """Run the simulated ADC on a new pty (printing its path) or on a CAN channel."""
-    import can
-
     from drivers.errors import ConfigError
-    from drivers.sim import SimulatedAdc, SimulatedCanDevice, SimulatedPtyDevice
+    from drivers.sim import SimulatedAdc, SimulatedCanDevice, SimulatedPtyDevice, open_bus
 
     centre = parse_xyz(position, "--position")
+    if not math.isfinite(circle_mm):
+        raise typer.BadParameter(f"expected mm, got {circle_mm}", param_hint="--circle-mm")
+    if circle_mm and not (period_s > 0 and math.isfinite(period_s)):
+        raise typer.BadParameter(f"must be > 0 s, got {period_s}", param_hint="--period-s")
     if circle_mm:
         omega = 2 * math.pi / period_s
 
@@ -300,10 +302,10 @@ def simulate_device(
             if socketcand_port is not None:
                 from drivers.socketcand import SocketcandServer
 
-                tap = can.Bus(interface=interface, channel=channel)
+                tap = open_bus(interface, channel)
+                devices.append(_BusCloser(tap))
                 server = SocketcandServer(tap, channel=channel, port=socketcand_port).start()
                 devices.append(server)
-                devices.append(_BusCloser(tap))
                 typer.echo(
                     f"socketcand 127.0.0.1:{server.port} channel {channel} "
                     f"(python-can: interface='socketcand', host='127.0.0.1', "

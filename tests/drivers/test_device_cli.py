@@ -187,6 +187,27 @@ def test_simulate_device_serves_socketcand_to_another_process():
     assert samples[-1].xyz_mm == pytest.approx((0.0, 2.0, -2.0), abs=1e-4)
 
 
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--position", "nan,0,0"], "Invalid value for --position"),
+        (["--circle-mm", "1", "--period-s", "0"], "Invalid value for --period-s"),
+        (["--transport", "can", "--interface", "no-such"], "CAN no-such:lvdt-sim: cannot open bus"),
+        (
+            ["--transport", "can", "--channel", "sim-bad-port", "--socketcand-port", "70000"],
+            "socketcand 127.0.0.1:70000: cannot listen",
+        ),
+        (["--link", "{tmp}/missing/adc"], "missing/adc: cannot create the link"),
+    ],
+)
+def test_simulate_device_bad_input_is_one_line(tmp_path, args, message):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    result = run("simulate-device", *args, "--duration", "0.1")
+    assert result.exit_code in (1, 2), result.output
+    assert message in " ".join(result.stderr.split()), result.stderr  # rich may wrap lines
+    assert "Traceback" not in result.output
+
+
 def test_fit_sensor_writes_a_file_that_reproduces_the_points(tmp_path, skewed_sensor):
     rng = np.random.default_rng(4)
     xyz = rng.uniform(-2.4, 2.4, (30, 3))
