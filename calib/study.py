@@ -241,6 +241,12 @@ class Cell:
             links.append(replace(link, q_min_deg=middle - half, q_max_deg=middle + half))
         return replace(self, real=replace(self.real, links=tuple(links)))
 
+    def with_real_d_mm(self, joint: int, d_mm: float) -> Cell:
+        """The real robot with joint ``joint``'s (1-based) d set to ``d_mm``."""
+        links = list(self.real.links)
+        links[joint - 1] = replace(links[joint - 1], d_mm=float(d_mm))
+        return replace(self, real=replace(self.real, links=tuple(links)))
+
 
 def _trial_rng(settings: StudySettings, trial: int, stream: int) -> np.random.Generator:
     # Independent streams per (trial, purpose): every set-up of a trial shares validation
@@ -505,7 +511,12 @@ def open_choices(settings: StudySettings) -> list[str]:
         "identified: the model file's free link parameters (20: base and tool held, as in the "
         "paper); unidentifiable directions are removed and left at nominal",
         "joint readings exact; noise iid Gaussian per axis (Table 3)",
-        "real robot: Table 2 with row 6 d read as 0.101 m (see calib/data/ha06_real.toml)",
+        "real robot: Table 2 with row 6 d read as 0.101 m (see calib/data/ha06_real.toml; "
+        "'study sensitivity' also runs the printed 0.001 m)",
+        "d2/d3 (parallel joints 2-3): d3 identified, d2 held at 0 (Table 2 puts the error in "
+        "d3; see calib/data/ha06_nominal.toml)",
+        "solver: Levenberg-Marquardt-adapted lambda in Eq. 4, run to convergence (the paper "
+        "gives neither its lambda nor its epsilon)",
     ]
 
 
@@ -622,6 +633,18 @@ def sweep_settings(
     return points
 
 
+def real_robot_readings(cell: Cell | None = None) -> list[tuple[str, str, Cell]]:
+    """``(choice, value, cell)``: other readings of the paper's "real" robot.
+
+    Only for the shipped HA06 (``cell`` None): Table 2 row 6 d as printed (1 mm) instead of
+    the file's 101 mm reading. Another robot has no such reading: an empty list.
+    """
+    if cell is not None:
+        return []
+    literal = Cell.ha06().with_real_d_mm(6, 1.0)
+    return [("real robot, Table 2 row 6 d", "1 mm (as printed)", literal)]
+
+
 def sensitivity(
     base: StudySettings,
     *,
@@ -629,14 +652,21 @@ def sensitivity(
     on_trial: Callable[[Setup, int], None] | None = None,
     **sweep,
 ) -> list[SweepPoint]:
-    """The paper's rows at every point of :func:`sweep_settings` (``base.n_trials`` each)."""
+    """The paper's rows at every point of :func:`sweep_settings`, then with each of
+    :func:`real_robot_readings` (``base.n_trials`` each)."""
+    variants = real_robot_readings(cell)
     cell = cell or Cell.ha06()
-    return [
+    points = [
         SweepPoint(
             choice, value, run_setups(paper_setups(), settings, cell=cell, on_trial=on_trial)
         )
         for choice, value, settings in sweep_settings(base, **sweep)
     ]
+    points += [
+        SweepPoint(choice, value, run_setups(paper_setups(), base, cell=c, on_trial=on_trial))
+        for choice, value, c in variants
+    ]
+    return points
 
 
 # --- beyond the paper ------------------------------------------------------------------------

@@ -143,15 +143,18 @@ def sensitivity(
     from calib import study
 
     settings = _settings(trials, poses, orientation_range, seed)
-    points = study.sweep_settings(settings)
-    with _Bar(4 * trials * len(points), "sensitivity") as bar:
+    n_points = len(study.sweep_settings(settings)) + len(study.real_robot_readings())
+    with _Bar(4 * trials * n_points, "sensitivity") as bar:
         sweep = study.sensitivity(settings, on_trial=bar.advance)
-    labels = [f"{r.setup.label} {r.setup.sigma_mm:.3f}" for r in sweep[0].results]
+    # Set-up names one word a header line and a floor under the first two columns: at 80
+    # columns rich would otherwise squeeze "choice" and "value" away entirely.
+    labels = ["\n".join([*r.setup.label.split(), f"{r.setup.sigma_mm:.3f}"])
+              for r in sweep[0].results]
     table = _table(f"Mean validation error, mm (mean over {trials} trials)")
-    table.add_column("choice")
-    table.add_column("value")
+    table.add_column("choice", min_width=12)
+    table.add_column("value", min_width=10)
     for label in labels:
-        table.add_column(label, justify="right", no_wrap=True)
+        table.add_column(label, justify="right")
     for point in sweep:
         table.add_row(
             escape(point.choice),

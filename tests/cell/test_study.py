@@ -156,3 +156,36 @@ def test_cli_bad_pose_counts_is_one_line_error(tmp_path):
     assert result.exit_code == 1
     assert "--pose-counts: expected comma-separated numbers" in result.output
     assert "Traceback" not in result.output
+
+
+def test_sensitivity_also_runs_table_2_row_6_d_as_printed():
+    """The 101 mm reading of Table 2's d6 is a choice: the sweep shows the printed 1 mm too."""
+    points = study.sensitivity(
+        replace(SMALL, n_trials=1),
+        orientation_ranges_deg=(),
+        pose_counts=(),
+        joint_range_scales=(),
+        joint_limit_scales=(),
+    )
+    printed = [p for p in points if p.choice == "real robot, Table 2 row 6 d"]
+    assert [p.value for p in printed] == ["1 mm (as printed)"]
+    [(_, _, cell)] = study.real_robot_readings()
+    assert cell.real.links[5].d_mm == 1.0 and study.Cell.ha06().real.links[5].d_mm == 101.0
+    default = next(p for p in points if p.value.startswith("default"))
+    for read_101, read_1 in zip(default.results, printed[0].results, strict=True):
+        assert read_101.mean("val_mean_mm") != read_1.mean("val_mean_mm")  # another robot
+    # Either reading: the laser tracker still validates at the noise level (no 0.17 mm floor).
+    assert printed[0].results[3].mean("val_mean_mm") < 0.03
+    assert study.real_robot_readings(study.Cell.ha06()) == []  # only for the default cell
+
+
+def test_cli_sensitivity_names_each_choice_at_80_columns(tmp_path, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")
+    result = CliRunner().invoke(
+        app, ["study", "sensitivity", "--trials", "1", "--poses", "20", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    for words in ("orientation", "fixture position", "far (1500,", "real robot,", "1 mm (as"):
+        assert words in result.output, words
+    points = json.loads((tmp_path / "sensitivity.json").read_text())["points"]
+    assert points[-1]["choice"] == "real robot, Table 2 row 6 d"
