@@ -77,7 +77,8 @@ def test_lines_that_are_not_json(pty_daemon):
 
     @SETTINGS
     @given(st.binary(min_size=1, max_size=300).map(lambda b: b.replace(b"\n", b" "))
-           .filter(lambda b: b.strip() and _not_json(b)))
+           # The daemon strips ASCII whitespace (\v, \f too) around a line, as here.
+           .filter(lambda b: b.strip() and _not_json(b.strip())))
     def check(data):
         _assert_rejected(daemon, client, data + b"\n", "request is not")
 
