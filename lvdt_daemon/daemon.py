@@ -299,6 +299,7 @@ class Daemon:
             "captures": {"ok": self.captures_ok, "rejected": self.captures_rejected},
             "session": session.describe() if session else None,
             "joint_source": self.settings.joints.joint_source,
+            "joints": self._joint_status(),
             "n_joints": self.settings.joints.n_joints,
             "clients": self.server.client_count() if self.server else 0,
             "range_mm": self._range_mm(),
@@ -353,14 +354,36 @@ class Daemon:
             )
         reading = self.joint_source.joints_at(at_ns)
         if reading is None:
-            raise CaptureRejected(f"no joint reading from the {source} joint source yet")
+            raise CaptureRejected(f"no joint reading from the {source} joint source yet"
+                                  + self._joint_line_trouble())
         age_s = abs(reading.monotonic_ns - at_ns) / 1e9
         if age_s > self.settings.joints.joint_max_age_s:
             raise CaptureRejected(
                 f"no fresh joint reading: the nearest is {age_s:.2f} s from the capture "
-                f"(limit {self.settings.joints.joint_max_age_s} s)"
+                f"(limit {self.settings.joints.joint_max_age_s} s)" + self._joint_line_trouble()
             )
         return self._check_joints(reading.joints_deg)
+
+    def _joint_line_trouble(self) -> str:
+        """``"; 12 lines refused, the last: ..."`` when the joint source refused lines."""
+        counters = getattr(self.joint_source, "counters", None)
+        c = counters() if counters else {}
+        if not c.get("bad_lines"):
+            return ""
+        return f"; {c['bad_lines']} lines refused, the last: {c['last_error']}"
+
+    def _joint_status(self) -> dict | None:
+        """The joint source's latest reading and line counters (None: joints come in requests)."""
+        if self.joint_source is None:
+            return None
+        latest = self.latest_joints()
+        counters = getattr(self.joint_source, "counters", None)
+        return {
+            "joints_deg": None if latest is None else list(latest.joints_deg),
+            "age_s": None if latest is None
+            else round((time.monotonic_ns() - latest.monotonic_ns) / 1e9, 3),
+            **(counters() if counters else {}),
+        }
 
     def _capture(self, joints_deg, station, tag, force, timeout_s) -> tuple[dict, str]:
         if joints_deg is not None:

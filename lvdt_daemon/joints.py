@@ -114,6 +114,10 @@ class TcpJointSource:
         self._history = _History()
         self.bad_lines = 0
         self.lines = 0
+        # Why the last bad line was refused (a controller sending 5 joints to a 6-joint
+        # daemon must be visible in status and in the capture's refusal, not only in debug).
+        self.last_error: str | None = None
+        self._last_kind: str | None = None
         self._server: socket.socket | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -181,7 +185,7 @@ class TcpJointSource:
                 buf += chunk
                 *lines, buf = buf.split(b"\n")
                 if len(buf) > self.MAX_LINE:
-                    self.bad_lines += 1
+                    self._reject(f"line longer than {self.MAX_LINE} bytes")
                     buf = b""
                 for raw in lines:
                     self._take(raw, stamp)
@@ -193,8 +197,20 @@ class TcpJointSource:
         try:
             joints = parse_joint_line(text, self.n_joints)
         except ValueError as exc:
-            self.bad_lines += 1
-            log.debug("joint source: bad line %r: %s", text, exc)
+            self._reject(f"{exc} in {text[:60]!r}", kind=str(exc))
             return
         self.lines += 1
         self._history.add(JointReading(joints, stamp))
+
+    def _reject(self, why: str, *, kind: str | None = None) -> None:
+        self.bad_lines += 1
+        # Warn once per kind of problem: a controller repeating it must not flood the journal.
+        level = logging.DEBUG if self._last_kind == (kind or why) else logging.WARNING
+        log.log(level, "joint source: ignored a line: %s", why)
+        self._last_kind = kind or why
+        self.last_error = why
+
+    def counters(self) -> dict:
+        """Lines taken and refused, and why the last refused one was (for ``status``)."""
+        return {"lines": self.lines, "bad_lines": self.bad_lines,
+                "last_error": self.last_error}

@@ -61,6 +61,14 @@ def status(
     typer.echo(f"health:   {st['health'].get('frames', 0)} frames; {health or 'no errors'}")
     typer.echo(f"captures: {st['captures']['ok']} ok, {st['captures']['rejected']} rejected; "
                f"joints from {st['joint_source']}")
+    js = st.get("joints")
+    if js:
+        latest = ("none yet" if js["joints_deg"] is None else
+                  ",".join(f"{q:g}" for q in js["joints_deg"]) + f" ({js['age_s']:.2f} s ago)")
+        lines = "" if "lines" not in js else (
+            f"; {js['lines']} lines taken, {js['bad_lines']} refused"
+            + (f" (last: {js['last_error']})" if js["last_error"] else ""))
+        typer.echo(f"joints:   {latest}{lines}")
     s = st["session"]
     typer.echo(f"session:  {s['name']} ({s['mode']}, {s['captures']} captures, {s['path']})"
                if s else "session:  none open")

@@ -38,6 +38,14 @@ def test_tcp_joint_source_pairs_the_nearest_fresh_reading(short_dir, pty_adc):
         controller = socket.create_connection((host, port))
         try:
             controller.sendall(b"garbage line\n1 2 3\n")  # counted and ignored
+            wait_until(lambda: daemon.joint_source.bad_lines == 2, what="the bad lines")
+            # A controller sending the wrong joint count is told apart from a silent one.
+            with pytest.raises(ClientError, match=r"2 lines refused, the last: expected 6 "
+                               r"joint values, got 3 in '1 2 3'"):
+                client.capture()
+            assert client.status()["joints"] == {
+                "joints_deg": None, "age_s": None, "lines": 0, "bad_lines": 2,
+                "last_error": "expected 6 joint values, got 3 in '1 2 3'"}
             # The controller streams readings as the robot holds still.
             stop = threading.Event()
 
@@ -52,6 +60,10 @@ def test_tcp_joint_source_pairs_the_nearest_fresh_reading(short_dir, pty_adc):
                 wait_until(lambda: client.poll()["joints"] is not None, what="a reading")
                 record = client.capture(tag="tcp")
                 assert record["joints_deg"] == JOINTS
+                shown = CliRunner().invoke(app, ["status", "--socket",
+                                               str(settings.daemon.socket)])
+                assert "joints:   0,30.1,10.2,0,40,0 (" in shown.output
+                assert "lines taken, 2 refused (last: expected 6" in shown.output
                 # Joints in the request win over the stream.
                 assert client.capture([1, 2, 3, 4, 5, 6])["joints_deg"] == [1, 2, 3, 4, 5, 6]
             finally:
