@@ -317,6 +317,12 @@ def _poly_slope(u: np.ndarray, linearity: Sequence[Sequence[float]]) -> np.ndarr
     return out
 
 
+def _rows3(matrix: np.ndarray) -> tuple[Vec3, Vec3, Vec3]:
+    """A (3, 3) array as a tuple of three 3-tuples of floats."""
+    r0, r1, r2 = ((float(row[0]), float(row[1]), float(row[2])) for row in matrix)
+    return (r0, r1, r2)
+
+
 def _toml_str(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
@@ -365,7 +371,8 @@ def fit_sensor_model(
     file's terms: gain_i is the length of A's column i (signed like its diagonal entry), so
     column i of ``cross_axis`` is the unit direction of probe i in the sensor frame, and
     ``offset = -A^-1 b``. Needs at least 4 points that are not coplanar.
-    Raises ``FitError`` for bad shapes or degenerate data.
+    Raises ``FitError`` for bad shapes or degenerate data, or when the fitted model fails the
+    sensor file's rules (an ill-conditioned cross-axis matrix, an empty serial).
     """
     c = np.asarray(counts, dtype=float)
     xyz = np.asarray(xyz_mm, dtype=float)
@@ -388,16 +395,19 @@ def fit_sensor_model(
     gains = np.linalg.norm(a, axis=0) * np.where(np.diag(a) < 0, -1.0, 1.0)
     cross = a / gains
     offsets = -np.linalg.solve(a, b)
-    model = SensorModel(
-        serial=serial,
-        gain_mm_per_count=tuple(float(g) for g in gains),
-        offset_counts=tuple(float(o) for o in offsets),
-        cross_axis=tuple(tuple(float(v) for v in row) for row in cross),
-        range_min_mm=range_min_mm,
-        range_max_mm=range_max_mm,
-        calibrated=calibrated,
-        ball_diameter_mm=ball_diameter_mm,
-    )
+    try:
+        model = SensorModel(
+            serial=serial,
+            gain_mm_per_count=(float(gains[0]), float(gains[1]), float(gains[2])),
+            offset_counts=(float(offsets[0]), float(offsets[1]), float(offsets[2])),
+            cross_axis=_rows3(cross),
+            range_min_mm=range_min_mm,
+            range_max_mm=range_max_mm,
+            calibrated=calibrated,
+            ball_diameter_mm=ball_diameter_mm,
+        )
+    except SensorFileError as exc:  # e.g. probe directions so skewed M is ill-conditioned
+        raise FitError(f"fitted {exc}") from None
     fitted, _ = model.counts_to_xyz(c)
     resid = fitted - xyz
     norms = np.linalg.norm(resid, axis=1)

@@ -334,7 +334,7 @@ FIT_COLUMNS = ("c0", "c1", "c2", "x_mm", "y_mm", "z_mm")
 
 
 def read_fit_points(path: Path):
-    """CSV with columns c0,c1,c2,x_mm,y_mm,z_mm -> (counts (n,3), xyz_mm (n,3)).
+    """CSV with columns c0,c1,c2,x_mm,y_mm,z_mm -> (counts (n,3), xyz_mm (n,3), line numbers).
 
     Errors name the file and the line."""
     import numpy as np
@@ -345,20 +345,29 @@ def read_fit_points(path: Path):
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
     reader = csv.DictReader(io.StringIO(text))
     missing = [c for c in FIT_COLUMNS if c not in (reader.fieldnames or [])]
     if missing:
         raise ConfigError(f"{path}:1: missing columns {missing}; need {','.join(FIT_COLUMNS)}")
     rows = []
+    lines = []
     for row in reader:
+        where = f"{path}:{reader.line_num}"
+        if None in row:  # DictReader keeps the values beyond the header under None
+            raise ConfigError(f"{where}: more values than the header's {len(reader.fieldnames)}")
         try:
-            rows.append([float(row[c]) for c in FIT_COLUMNS])
+            values = [float(row[c]) for c in FIT_COLUMNS]
         except (TypeError, ValueError):
-            raise ConfigError(
-                f"{path}:{reader.line_num}: expected numbers in {','.join(FIT_COLUMNS)}"
-            ) from None
+            raise ConfigError(f"{where}: expected numbers in {','.join(FIT_COLUMNS)}") from None
+        bad = [c for c, v in zip(FIT_COLUMNS, values, strict=True) if not math.isfinite(v)]
+        if bad:
+            raise ConfigError(f"{where}: {','.join(bad)} must be finite")
+        rows.append(values)
+        lines.append(reader.line_num)
     data = np.asarray(rows, dtype=float).reshape(-1, 6)
-    return data[:, :3], data[:, 3:]
+    return data[:, :3], data[:, 3:], lines
 
 
 def fit_sensor(
@@ -373,12 +382,24 @@ def fit_sensor(
     """Fit a sensor file (gains, offsets, cross-axis) to counts recorded at known positions."""
     import datetime
 
-    from drivers.sensor_model import fit_sensor_model
+    import numpy as np
 
-    counts, xyz = read_fit_points(points)
-    model, report = fit_sensor_model(counts, xyz, serial=serial, calibrated=datetime.date.today())
+    from drivers.errors import ConfigError
+    from drivers.sensor_model import FitError, fit_sensor_model
+
+    counts, xyz, lines = read_fit_points(points)
+    try:
+        model, report = fit_sensor_model(
+            counts, xyz, serial=serial, calibrated=datetime.date.today()
+        )
+    except FitError as exc:
+        raise ConfigError(f"{points}: {exc}") from None
     model.save(out)
-    typer.echo(f"{out}: {report.summary()} (cross-axis condition {report.condition_number:.3f})")
+    worst = int(np.argmax(np.linalg.norm(report.residuals_mm, axis=1)))
+    typer.echo(
+        f"{out}: {report.summary()} at {points}:{lines[worst]} "
+        f"(cross-axis condition {report.condition_number:.3f})"
+    )
 
 
 class _BusCloser:

@@ -212,6 +212,7 @@ def test_fit_sensor_writes_a_file_that_reproduces_the_points(tmp_path, skewed_se
     rng = np.random.default_rng(4)
     xyz = rng.uniform(-2.4, 2.4, (30, 3))
     counts = np.round(skewed_sensor.xyz_to_counts(xyz))
+    counts[7] += (40, 0, 0)  # one badly read point: the report points at its line
     points = tmp_path / "points.csv"
     lines = ["c0,c1,c2,x_mm,y_mm,z_mm"] + [
         ",".join(f"{v:.6f}" for v in (*c, *p)) for c, p in zip(counts, xyz, strict=True)
@@ -221,19 +222,38 @@ def test_fit_sensor_writes_a_file_that_reproduces_the_points(tmp_path, skewed_se
     result = run("fit-sensor", str(points), "--out", str(out), "--serial", "LVDT3D-9")
     assert result.exit_code == 0, result.output
     assert "30 points, rms residual" in result.stdout
+    assert "points.csv:9 " in result.stdout  # row 7 after the header
     fitted = SensorModel.from_file(out)
     assert fitted.serial == "LVDT3D-9"
-    np.testing.assert_allclose(fitted.counts_to_xyz(counts)[0], xyz, atol=2e-4)
+    good = np.arange(30) != 7  # within 1 um: the outlier pulls the fit a little
+    np.testing.assert_allclose(fitted.counts_to_xyz(counts)[0][good], xyz[good], atol=1e-3)
 
 
-def test_fit_sensor_errors_name_file_and_line(tmp_path):
+def _parallel_probes_csv() -> str:
+    """Probes x and y nearly parallel: the fit is exact but no valid sensor file."""
+    xyz = np.random.default_rng(5).uniform(-2, 2, (12, 3))
+    skew = np.array([[1.0, 0.0, 0.0], [0.99, 0.01, 0.0], [0.0, 0.0, 1.0]])
+    return "\n".join(",".join(map(str, (*(skew @ p) / 1e-4, *p))) for p in xyz) + "\n"
+
+
+HEADER = "c0,c1,c2,x_mm,y_mm,z_mm\n"
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (HEADER + "1,2,3,0,0,0\n1,2,oops,0,0,0\n", "points.csv:3: expected numbers"),
+        ("a,b\n1,2\n", "points.csv:1: missing columns"),
+        (HEADER + "1,2,3,0,0,0\n", "points.csv: need at least 4 non-coplanar"),
+        (HEADER + "1,2,3,0,0,0\n1,2,3,nan,0,inf\n", "points.csv:3: x_mm,z_mm must be finite"),
+        (HEADER + "1,2,3,0,0,0,7\n", "points.csv:2: more values than"),
+        (HEADER + _parallel_probes_csv(), "points.csv: fitted sensor model: field 'cross_axis'"),
+    ],
+)
+def test_fit_sensor_errors_name_file_and_line(tmp_path, text, message):
     points = tmp_path / "points.csv"
-    points.write_text("c0,c1,c2,x_mm,y_mm,z_mm\n1,2,3,0,0,0\n1,2,oops,0,0,0\n")
+    points.write_text(text)
     result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
-    assert result.exit_code == 1 and "points.csv:3: expected numbers" in result.stderr
-    points.write_text("a,b\n1,2\n")
-    result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
-    assert result.exit_code == 1 and "points.csv:1: missing columns" in result.stderr
-    points.write_text("c0,c1,c2,x_mm,y_mm,z_mm\n1,2,3,0,0,0\n")
-    result = run("fit-sensor", str(points), "--out", str(tmp_path / "s.toml"), "--serial", "X")
-    assert result.exit_code == 1 and "at least 4 non-coplanar" in result.stderr
+    assert result.exit_code == 1, result.output
+    assert message in result.stderr
+    assert not (tmp_path / "s.toml").exists()
