@@ -10,8 +10,10 @@ from rich.text import Text
 BAR_WIDTH = 41
 
 
-def position_bar(value: float, lo: float, hi: float, *, width: int = BAR_WIDTH) -> Text:
-    """A ``[----|----]`` bar with ``value``'s place between the cube walls ``lo``..``hi``."""
+def position_bar(value: float, lo: float, hi: float, *, width: int = BAR_WIDTH,
+                 stale: bool = False) -> Text:
+    """A ``[----|----]`` bar with ``value``'s place between the cube walls ``lo``..``hi``
+    (dim when ``stale``: the last value from a device that went away)."""
     inside = lo <= value <= hi
     frac = (min(max(value, lo), hi) - lo) / (hi - lo) if hi > lo else 0.5
     pos = round(frac * (width - 1))
@@ -19,7 +21,7 @@ def position_bar(value: float, lo: float, hi: float, *, width: int = BAR_WIDTH) 
     cells[width // 2] = "+"  # the zero-indication point (centre of a symmetric cube)
     cells[pos] = "#"
     bar = Text("[")
-    bar.append("".join(cells), style="green" if inside else "bold red")
+    bar.append("".join(cells), style="dim" if stale else "green" if inside else "bold red")
     bar.append("]")
     return bar
 
@@ -27,15 +29,19 @@ def position_bar(value: float, lo: float, hi: float, *, width: int = BAR_WIDTH) 
 def render(sample: dict | None, status: dict | None) -> Group:
     """The whole view from the latest ``sample`` message and ``status`` reply."""
     rng = (status or {}).get("range_mm") or {"min": [-2.5] * 3, "max": [2.5] * 3}
-    table = Table(title="ball centre (sensor frame)", expand=False)
+    # Without the device the last sample is history: say so rather than show it as live.
+    stale = sample is not None and status is not None and status["state"] != "connected"
+    title = "ball centre (sensor frame)" + (
+        f": STALE (device {status['state']})" if stale else "")
+    table = Table(title=title, expand=False, style="dim" if stale else None)
     for col in ("axis", "mm", f"cube {rng['min'][0]:g} .. {rng['max'][0]:g} mm", "counts"):
         table.add_column(col)
     if sample is not None:
         for i, axis in enumerate("xyz"):
             value = sample["xyz_mm"][i]
             table.add_row(axis, f"{value:+.4f}", position_bar(value, rng["min"][i],
-                                                                rng["max"][i]),
-                          str(sample["counts"][i]))
+                                                                rng["max"][i], stale=stale),
+                          str(sample["counts"][i]), style="dim" if stale else None)
     else:
         table.add_row("-", "no samples", "", "")
     lines = []

@@ -93,3 +93,23 @@ def test_live_view_shows_position_in_the_cube_and_health(pty_daemon):
     assert bar == "[-----#-----]"
     assert position_bar(9.0, -2.5, 2.5, width=11).plain == "[-----+----#]"
     json.dumps(status)  # the status is plain JSON
+
+
+def test_live_view_marks_the_last_sample_stale_once_the_device_is_gone(pty_daemon):
+    from rich.console import Console
+
+    _, client, _, device = pty_daemon
+    sample = client.status()["latest"]
+    device.unplug()
+    wait_until(lambda: client.status()["state"] == "disconnected", what="disconnect")
+    status = client.status()
+    console = Console(width=120, record=True, color_system=None)
+    console.print(render(sample, status))
+    text = console.export_text()
+    assert "STALE (device disconnected)" in text
+    assert "device: disconnected" in text
+    device.replug()
+    wait_until(lambda: client.status()["state"] == "connected", what="reconnect")
+    console = Console(width=120, record=True, color_system=None)
+    console.print(render(client.status()["latest"], client.status()))
+    assert "STALE" not in console.export_text()
