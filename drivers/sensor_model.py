@@ -18,7 +18,14 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    StrictFloat,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
 
 from drivers.errors import LvdtError, SensorFileError
 
@@ -27,6 +34,9 @@ NOMINAL_GAIN_MM_PER_COUNT = 2.5 / 2**15
 MAX_CROSS_AXIS_CONDITION = 10.0
 
 Vec3 = tuple[float, float, float]
+# In the file, numbers must be TOML numbers: a quoted "5" or a `true` is a typo, not a value.
+_Num = StrictFloat
+_Vec3 = tuple[_Num, _Num, _Num]
 
 
 class FitError(LvdtError, ValueError):
@@ -42,13 +52,13 @@ class _SensorFileSchema(BaseModel):
     version: Literal[1]
     serial: str
     calibrated: datetime.date | None = None
-    ball_diameter_mm: float | None = None
-    gain_mm_per_count: tuple[float, float, float]
-    offset_counts: tuple[float, float, float]
-    cross_axis: tuple[Vec3, Vec3, Vec3]
-    linearity: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]] | None = None
-    range_min_mm: tuple[float, float, float]
-    range_max_mm: tuple[float, float, float]
+    ball_diameter_mm: _Num | None = None
+    gain_mm_per_count: _Vec3
+    offset_counts: _Vec3
+    cross_axis: tuple[_Vec3, _Vec3, _Vec3]
+    linearity: tuple[tuple[_Num, ...], tuple[_Num, ...], tuple[_Num, ...]] | None = None
+    range_min_mm: _Vec3
+    range_max_mm: _Vec3
 
     @field_validator("serial")
     @classmethod
@@ -70,6 +80,23 @@ class _SensorFileSchema(BaseModel):
     def _finite(cls, value: Vec3) -> Vec3:
         if not all(math.isfinite(v) for v in value):
             raise ValueError("values must be finite")
+        return value
+
+    @field_validator("ball_diameter_mm")
+    @classmethod
+    def _positive(cls, value: float | None) -> float | None:
+        if value is not None and not (value > 0 and math.isfinite(value)):
+            raise ValueError(f"must be a positive number of mm, got {value}")
+        return value
+
+    @field_validator("linearity")
+    @classmethod
+    def _finite_poly(cls, value: tuple[tuple[float, ...], ...] | None):
+        if value is None:
+            return value
+        for axis, poly in zip("xyz", value, strict=True):
+            if not all(math.isfinite(p) for p in poly):
+                raise ValueError(f"coefficients of the {axis} probe must be finite")
         return value
 
     @field_validator("cross_axis")

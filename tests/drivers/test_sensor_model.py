@@ -124,6 +124,15 @@ def test_default_sensor_ships_and_loads():
         (("version = 1", "version = 2"), "version", "1"),
         (("offset_counts     = [0, 0, 0]", "offset_counts = [0, 0]"), "offset_counts", ""),
         (("ball_diameter_mm = 10.0", "ball_diameter_mm = 'big'"), "ball_diameter_mm", ""),
+        (("ball_diameter_mm = 10.0", "ball_diameter_mm = -10.0"), "ball_diameter_mm", "positive"),
+        # A quoted number or a boolean is a typo, not a value.
+        (("offset_counts     = [0, 0, 0]", 'offset_counts = ["5", 0, 0]'), "offset_counts.0", ""),
+        (("offset_counts     = [0, 0, 0]", "offset_counts = [0, true, 0]"), "offset_counts.1", ""),
+        (
+            ("ball_diameter_mm = 10.0", "linearity = [[0.01], [], [nan]]"),
+            "linearity",
+            "z probe must be finite",
+        ),
     ],
 )
 def test_validation_errors_name_file_and_field(tmp_path, change, field, message):
