@@ -267,9 +267,44 @@ def find_outliers(
     e = np.linalg.norm(residuals_mm, axis=1)
     if e.size < 4:
         return np.zeros(e.shape, bool)
-    sigma = np.median(e) / _MEDIAN_NORM_3D
+    return _beyond(e, np.median(e) / _MEDIAN_NORM_3D, threshold, floor_mm)
+
+
+def _beyond(norms_mm: np.ndarray, sigma_mm: float, threshold: float, floor_mm: float = 1e-6):
     # The norm of a 3D normal vector beyond 5 sigmas has odds of about 1e-5 (chi, 3 dof).
-    return (e > threshold * sigma) & (e > floor_mm)
+    return (norms_mm > threshold * sigma_mm) & (norms_mm > floor_mm)
+
+
+def _residuals_under(result: IdentificationResult, problem: CalibrationProblem) -> np.ndarray:
+    """``(m, 3)`` residuals of ``problem``'s captures with ``result``'s robot and frames held."""
+    fixed = replace(
+        problem,
+        model=result.model,
+        stations={k: replace(v, known=True) for k, v in result.stations.items()},
+        plates={k: replace(v, known=True) for k, v in result.plates.items()},
+        free=[],
+    )
+    unknowns = Unknowns(fixed)
+    return unknowns.residuals(unknowns.start(), jacobian=False)[0]
+
+
+def _confirm_outliers(
+    problem: CalibrationProblem, flagged: np.ndarray, threshold: float, solve
+) -> tuple[np.ndarray, IdentificationResult]:
+    """Re-judge the ``flagged`` ``(m,)`` captures against a fit without them.
+
+    One gross error pulls the fit that contains it, so good captures near it can look bad
+    too (swamping). Judged against the refit (and its own noise level) those come back;
+    returns the confirmed outliers ``(m,)`` and the fit without them.
+    """
+    refit = solve(problem.subset(~flagged))
+    e = np.linalg.norm(_residuals_under(refit, problem.subset(flagged)), axis=1)
+    sigma = np.median(np.linalg.norm(refit.residuals_after_mm, axis=1)) / _MEDIAN_NORM_3D
+    confirmed = np.zeros(flagged.shape, bool)
+    confirmed[np.flatnonzero(flagged)[_beyond(e, sigma, threshold)]] = True
+    if confirmed.any() and not np.array_equal(confirmed, flagged):
+        refit = solve(problem.subset(~confirmed))
+    return confirmed, refit
 
 
 def _stations_from(unknowns: Unknowns, poses: np.ndarray):
@@ -356,22 +391,34 @@ def identify(
     x, res, jac = sol.x, sol.res, sol.jac
     cov, sigma = _covariance(jac.reshape(res.size, -1), res.ravel())
     outliers = find_outliers(res, threshold=outlier_threshold)
+    again = None  # the fit without the confirmed outliers
+    if outliers.any():
+
+        def solve(sub: CalibrationProblem) -> IdentificationResult:
+            return identify(
+                sub,
+                method=method,
+                loss=loss,
+                f_scale_mm=f_scale_mm,
+                max_iterations=max_iterations,
+                damping=damping,
+                xtol_mm=xtol_mm,
+                rank_rtol=rank_rtol,
+                reduce=reduce,
+                drop_outliers=False,
+                outlier_threshold=outlier_threshold,
+                scipy_jac=scipy_jac,
+            )
+
+        try:
+            outliers, again = _confirm_outliers(problem, outliers, outlier_threshold, solve)
+        except CalibError:
+            if drop_outliers:  # too few captures left without them: say so
+                raise
+            # Only reporting: keep what this fit flags.
     outlier_ids = [problem.capture_ids[i] for i in np.flatnonzero(outliers)]
     if drop_outliers and outlier_ids:
-        again = identify(
-            problem.subset(~outliers),
-            method=method,
-            loss=loss,
-            f_scale_mm=f_scale_mm,
-            max_iterations=max_iterations,
-            damping=damping,
-            xtol_mm=xtol_mm,
-            rank_rtol=rank_rtol,
-            reduce=reduce,
-            drop_outliers=False,
-            outlier_threshold=outlier_threshold,
-            scipy_jac=scipy_jac,
-        )
+        assert again is not None
         again.outliers = outlier_ids
         again.dropped = outlier_ids
         return again

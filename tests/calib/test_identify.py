@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from calib.errors import CalibError
-from calib.identify import held_out_split, identify, validate
+from calib.identify import find_outliers, held_out_split, identify, validate
 from calib.kinematics import (
     forward_points,
     free_mask,
@@ -185,6 +185,22 @@ def test_outliers_are_reported_by_id_and_dropped_on_request(noisy):
     assert 105 not in again.capture_ids and again.problem.n_captures == problem.n_captures - 2
     robust = identify(problem, method="scipy", loss="soft_l1", f_scale_mm=0.05)
     assert robust.accuracy_after.mean_mm < result.accuracy_after.mean_mm
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_one_gross_error_does_not_drag_good_captures_out_with_it(simulated, seed):
+    """30 small-displacement captures, one 1.5 mm off: the fit containing it makes good
+    neighbours look bad too (seeds chosen where it does); only the bad one is reported."""
+    problem, _ = simulated("small_displacement", known=False, m=30, seed=seed)
+    rng = np.random.default_rng(seed)
+    problem.xyz_mm = problem.xyz_mm + rng.normal(0, 0.018, problem.xyz_mm.shape)
+    problem.xyz_mm[10] += [1.5, 0.0, 0.0]
+    problem.capture_ids = [1 + i for i in range(problem.n_captures)]
+    assert find_outliers(identify(problem, drop_outliers=False).residuals_after_mm).sum() > 1
+    assert identify(problem).outliers == [11]
+    again = identify(problem, drop_outliers=True)
+    assert again.dropped == [11] and again.problem.n_captures == 29
+    assert again.accuracy_after.max_mm < 0.1
 
 
 def test_held_out_validation_improves(noisy):
