@@ -8,6 +8,7 @@ prints one line and exits 1).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -185,9 +186,15 @@ def _capture_plan(socket: Path, plan_path: Path, *, force: bool, tolerance: floa
             if not answer:
                 return list(pose.joints_deg)
             try:
-                return list(parse_numbers(answer, count=len(pose.joints_deg), option="joints"))
+                typed = list(parse_numbers(answer, count=len(pose.joints_deg), option="joints"))
             except typer.BadParameter as exc:
                 typer.echo(f"  {exc.format_message()}; try again", err=True)
+                continue
+            bad = [i for i, q in enumerate(typed) if not math.isfinite(q)]
+            if not bad:
+                return typed
+            typer.echo(f"  q{bad[0] + 1} is {typed[bad[0]]}: joint readings are finite "
+                       "numbers; try again", err=True)
 
     def report(pose, k, m, record, error):
         if record is not None:

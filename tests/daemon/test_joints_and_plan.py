@@ -92,16 +92,17 @@ def _plan(tmp_path, n: int = 3):
 def test_plan_with_the_request_source_prompts_the_operator(pty_daemon, tmp_path):
     daemon, client, _, _ = pty_daemon
     plan, path = _plan(tmp_path)
-    # Pose 1: accept the planned joints; pose 2: skip; pose 3: a typo (5 values), then the
-    # controller's values.
+    # Pose 1: accept the planned joints; pose 2: skip; pose 3: a typo (5 values), a NaN,
+    # then the controller's values.
     r = CliRunner().invoke(
         app, ["capture", "--plan", str(path), "--socket", str(daemon.settings.daemon.socket)],
-        input="\ns\n0,33.05,10,0,40\n0,33.05,10,0,40,0\n",
+        input="\ns\n0,33.05,10,0,40\n0,33.05,nan,0,40,0\n0,33.05,10,0,40,0\n",
     )
     assert r.exit_code == 0, r.output
     assert "[1/3] pose 1: capture 1" in r.output and "[3/3] pose 3: capture 2" in r.output
     assert "2 of 3 poses captured, 1 not" in r.output
     assert "expected 6 numbers, got 5; try again" in r.output
+    assert "q3 is nan: joint readings are finite numbers; try again" in r.output
     log = read_capture_log(daemon.sessions.current.path)
     assert [c.tag for c in log.captures] == ["plan-ha06-s1-S1#1", "plan-ha06-s1-S1#3"]
     assert log.captures[0].joints_deg == list(plan.poses[0].joints_deg)
