@@ -101,6 +101,8 @@ class IdentificationResult:
     noise_sigma_mm: float
     outliers: list[int] = field(default_factory=list)
     dropped: list[int] = field(default_factory=list)
+    # "file:line" of each outlier (capture ids repeat across logs), when the problem has them
+    outlier_sources: list[str] = field(default_factory=list)
 
     @property
     def accuracy_before(self) -> Accuracy:
@@ -417,10 +419,14 @@ def identify(
                 raise
             # Only reporting: keep what this fit flags.
     outlier_ids = [problem.capture_ids[i] for i in np.flatnonzero(outliers)]
+    outlier_sources = [] if problem.sources is None else [
+        problem.sources[i] for i in np.flatnonzero(outliers)
+    ]
     if drop_outliers and outlier_ids:
         assert again is not None
         again.outliers = outlier_ids
         again.dropped = outlier_ids
+        again.outlier_sources = outlier_sources
         return again
     p, poses = unknowns.split(x)
     stations, plates = _stations_from(unknowns, poses)
@@ -459,6 +465,7 @@ def identify(
         capture_ids=list(problem.capture_ids),
         noise_sigma_mm=sigma,
         outliers=outlier_ids,
+        outlier_sources=outlier_sources,
     )
 
 

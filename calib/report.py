@@ -96,6 +96,7 @@ def report_dict(
         },
         "noise_sigma_mm": result.noise_sigma_mm,
         "outliers": list(result.outliers),
+        "outlier_sources": list(result.outlier_sources),
         "dropped": list(result.dropped),
         "accuracy": accuracy,
         "residuals": [

@@ -16,6 +16,7 @@ import typer
 
 def _summary(result, validation, written: Path, report_files) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = Console(highlight=False)
@@ -71,7 +72,12 @@ def _summary(result, validation, written: Path, report_files) -> None:
         )
     if result.outliers:
         verb = "dropped" if result.dropped else "kept (use --drop-outliers)"
-        console.print(f"[yellow]outliers[/] (capture ids): {result.outliers}: {verb}")
+        where = result.outlier_sources or [None] * len(result.outliers)
+        listed = ", ".join(
+            f"{cid}" if src is None else f"{cid} ({escape(src)})"
+            for cid, src in zip(result.outliers, where, strict=True)
+        )
+        console.print(f"[yellow]outliers[/] (capture ids): {listed}: {verb}")
     console.print(f"calibrated model written to {written}")
     for path in report_files:
         console.print(f"report: {path}")

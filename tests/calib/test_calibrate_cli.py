@@ -251,3 +251,29 @@ def test_two_seats_leave_the_rotation_about_their_line_out(tmp_path):
     assert ident.messages[0].startswith("a rotation of plate P1"), ident.messages
     assert set(ident.directions[0]) >= {"plate P1.roll", "plate P1.y", "plate P1.z"}
     assert result.accuracy_after.max_mm < 1e-9
+
+
+def test_outliers_are_named_by_file_and_line(tmp_path, monkeypatch):
+    """Capture ids start again in every log: the outlier line says which file and line."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("_sim", Path(__file__).with_name("conftest.py"))
+    sim = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sim)
+    problem, _ = sim.simulate("small_displacement", known=False, m=30, seed=4)
+    rng = np.random.default_rng(4)
+    problem.xyz_mm = problem.xyz_mm + rng.normal(0, 0.018, problem.xyz_mm.shape)
+    first = write_log(tmp_path / "a.jsonl", problem)
+    problem.xyz_mm[6] += [0.0, 2.0, 0.0]  # capture id 7, line 8 of the second log
+    second = write_log(tmp_path / "b.jsonl", problem)
+    code, output = run("calibrate", first, second, "--robot", NOMINAL_PATH,
+                       "--out", tmp_path / "cal.toml", "--json")
+    assert code == 0, output
+    data = json.loads(output)
+    assert data["outliers"] == [7] and data["outlier_sources"] == [f"{second}:8"]
+    monkeypatch.setenv("COLUMNS", "300")  # the summary line unwrapped
+    code, output = run("calibrate", first, second, "--robot", NOMINAL_PATH,
+                       "--out", tmp_path / "cal.toml", "--drop-outliers")
+    assert code == 0, output
+    assert f"7 ({second}:8): dropped" in output
