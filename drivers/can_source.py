@@ -114,7 +114,8 @@ class CanSource(SampleSource):
 
     def _lost(self, exc: BaseException) -> DeviceLost:
         code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
-        reason = _ERRNO_REASONS.get(code, "closed" if "closed" in str(exc) else "can_error")
+        fallback = "closed" if "closed" in str(exc) else "can_error"
+        reason = _ERRNO_REASONS.get(code, fallback) if isinstance(code, int) else fallback
         self.health.disconnects += 1
         return DeviceLost(f"{self.description}: device lost ({exc})", reason=reason)
 

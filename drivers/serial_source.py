@@ -41,7 +41,7 @@ def _lost(exc: BaseException, where: str) -> DeviceLost:
         code = getattr(context, "errno", None)
         if code is None and context.args and isinstance(context.args[0], int):
             code = context.args[0]
-    reason = _ERRNO_REASONS.get(code)
+    reason = _ERRNO_REASONS.get(code) if isinstance(code, int) else None
     if reason is None:
         text = str(exc)
         reason = "eof" if "no data" in text or "disconnected" in text else "serial_error"
@@ -117,7 +117,8 @@ class SerialSource(SampleSource):
             started = time.monotonic()
             try:
                 self._set_timeout(remaining)
-                data = port.read(max(1, port.in_waiting))
+                # Every pyserial backend has in_waiting; SerialBase does not declare it.
+                data = port.read(max(1, port.in_waiting))  # type: ignore[attr-defined]
             except (serial.SerialException, OSError) as exc:
                 self.health.disconnects += 1
                 raise _lost(exc, self.description) from None

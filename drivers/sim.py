@@ -132,7 +132,7 @@ class SimulatedAdc:
         fn = self._position_fn
         return np.asarray(fn(t_s), dtype=float) if fn is not None else self._pushed
 
-    def inject(self, fault: str, **kw: object) -> None:
+    def inject(self, fault: str, **kw: int) -> None:
         """Inject a fault into the coming samples.
 
         ``garbage(n_bytes=64)`` random bytes before the next frame; ``bad_crc(count=1)``
@@ -149,24 +149,24 @@ class SimulatedAdc:
             if fault == "clear":
                 self._clear()
             elif fault == "garbage":
-                n = int(kw.get("n_bytes", 64))  # type: ignore[arg-type]
+                n = int(kw.get("n_bytes", 64))
                 self._garbage += self._rng.integers(0, 256, n, dtype=np.uint8).tobytes()
             elif fault == "bad_crc":
-                self._bad_crc += int(kw.get("count", 1))  # type: ignore[arg-type]
+                self._bad_crc += int(kw.get("count", 1))
             elif fault == "drop":
-                self._drop += int(kw.get("count", 1))  # type: ignore[arg-type]
+                self._drop += int(kw.get("count", 1))
             elif fault == "saturate":
                 axis = kw.get("axis")
                 count = kw.get("count")
-                for a in (0, 1, 2) if axis is None else (int(axis),):  # type: ignore[arg-type]
+                for a in (0, 1, 2) if axis is None else (int(axis),):
                     if a not in (0, 1, 2):
                         raise ConfigError(f"saturate: axis must be 0, 1 or 2, got {axis}")
-                    self._saturate[a] = None if count is None else int(count)  # type: ignore[arg-type]
+                    self._saturate[a] = None if count is None else int(count)
             elif fault == "excitation_fault":
                 count = kw.get("count")
-                self._excitation = None if count is None else int(count)  # type: ignore[arg-type]
+                self._excitation = None if count is None else int(count)
             elif fault == "error_frame":
-                self._error_frames += int(kw.get("count", 1))  # type: ignore[arg-type]
+                self._error_frames += int(kw.get("count", 1))
             elif fault == "bus_off":
                 self._error_frames += 1
                 self._bus_off = True
@@ -360,14 +360,15 @@ class SimulatedPtyDevice:
     def _emit(self, ticks: list[Tick]) -> None:
         data = b"".join(self._encode(t) for t in ticks)
         with self._lock:
-            if self._master is None or not data:
+            slave = self._slave
+            if self._master is None or slave is None or not data:
                 return
             try:
                 pending = int.from_bytes(
-                    fcntl.ioctl(self._slave, termios.FIONREAD, b"\0\0\0\0"), "little"
+                    fcntl.ioctl(slave, termios.FIONREAD, b"\0\0\0\0"), "little"
                 )
                 if pending > PTY_OVERRUN_BYTES:
-                    termios.tcflush(self._slave, termios.TCIFLUSH)
+                    termios.tcflush(slave, termios.TCIFLUSH)
                 os.write(self._master, data)
             except BlockingIOError:
                 pass  # buffer full: these samples are lost, as on a real line

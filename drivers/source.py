@@ -96,7 +96,8 @@ def frames_to_samples(
     last_us = frames[-1].device_time_us
     out = []
     for f in frames:
-        age_us = (last_us - f.device_time_us) & 0xFFFFFFFF
+        t_us = f.device_time_us
+        age_us = 0 if t_us is None else (last_us - t_us) & 0xFFFFFFFF
         if age_us > MAX_DEVICE_AGE_US:
             age_us = 0
         out.append(

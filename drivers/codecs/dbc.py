@@ -11,6 +11,7 @@ shipped DBC.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -231,12 +232,12 @@ class DbcCodec:
     def reset(self) -> None:
         self._seq.reset()
 
-    def decode_values(self, data: bytes) -> tuple:
+    def decode_values(self, data: bytes | bytearray) -> tuple:
         """Payload -> (c0, c1, c2, seq, status); seq/status None when the DBC lacks them."""
         raw = self._raw(data)
         return raw if self._phys is None else self._phys(raw)
 
-    def decode_batch(self, payloads: list[bytes]) -> tuple[np.ndarray, list, list]:
+    def decode_batch(self, payloads: Sequence[bytes | bytearray]) -> tuple[np.ndarray, list, list]:
         """Many payloads of exactly ``length`` bytes at once (the CAN source's hot path).
 
         Returns (counts ``(n, 3)`` int64 or float64, seq list, status list) and updates the
@@ -251,11 +252,12 @@ class DbcCodec:
         words_le = rows.view("<u8")[:, 0]
         words_be = rows.view(">u8")[:, 0]
         pad_bits = 8 * (8 - self.length)
-        columns = []
+        columns: list[np.ndarray | None] = []
         for role, lay in enumerate(self.layouts):
             if lay is None:
                 columns.append(None)
                 continue
+            raw: np.ndarray
             if lay.little_endian:
                 raw = (words_le >> np.uint64(lay.shift)) & np.uint64((1 << lay.length) - 1)
             else:
@@ -270,10 +272,11 @@ class DbcCodec:
                     value = value.astype(np.int64)
                 raw = value
             columns.append(raw)
+        ch0, ch1, ch2, seqs, statuses = columns
         return self._account(
-            np.stack(columns[:3], axis=1),
-            None if columns[3] is None else columns[3].tolist(),
-            None if columns[4] is None else columns[4].tolist(),
+            np.stack([ch0, ch1, ch2], axis=1),  # type: ignore[list-item]  # required roles
+            None if seqs is None else seqs.tolist(),
+            None if statuses is None else statuses.tolist(),
         )
 
     def _account(
@@ -290,7 +293,9 @@ class DbcCodec:
         self.health.frames += n
         return counts, seqs, statuses if statuses is not None else [0] * n
 
-    def _decode_batch_slow(self, payloads: list[bytes]) -> tuple[np.ndarray, list, list]:
+    def _decode_batch_slow(
+        self, payloads: Sequence[bytes | bytearray]
+    ) -> tuple[np.ndarray, list, list]:
         values = [self.decode_values(p) for p in payloads]
         return self._account(
             np.array([v[:3] for v in values]).reshape(-1, 3),

@@ -40,7 +40,7 @@ class SequenceTracker:
         self.last = seqs[-1]
         if len(chain) < 2:
             return
-        steps = np.diff(np.asarray(chain, dtype=np.int64)) % self.modulus
+        steps = np.mod(np.diff(np.asarray(chain, dtype=np.int64)), self.modulus)
         gaps = steps[steps > 1]
         if gaps.size:
             self.health.seq_gaps += int(gaps.sum() - gaps.size)

@@ -1,0 +1,29 @@
+"""Type-check the drivers as part of the test command: ``mypy drivers``.
+
+The drivers are the layer every other package codes against (``drivers/py.typed`` ships
+their annotations), so their signatures are checked; unused ``type: ignore`` comments
+are errors too, so none outlives its reason.
+"""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_mypy_finds_no_problems_in_drivers(request):
+    mypy = shutil.which("mypy") or str(Path(sys.executable).with_name("mypy"))
+    if not Path(mypy).exists():
+        pytest.skip("mypy is not installed (it comes with the '.[test]' extra)")
+    cache = request.config.cache.mkdir("mypy")  # under .pytest_cache: warm runs take < 1 s
+    result = subprocess.run(
+        [mypy, "--cache-dir", str(cache), "--warn-unused-ignores", "drivers"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
