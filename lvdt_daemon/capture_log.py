@@ -514,7 +514,8 @@ def read_csv_captures(path: str | os.PathLike) -> list[Capture]:
     """Parse a CSV of ``id,station,q1..qN,x_mm,y_mm,z_mm`` rows into captures.
 
     Column order of the joints follows their numbers; extra columns are ignored. Raises
-    ``CaptureLogError`` naming the file, line and column for any bad cell.
+    ``CaptureLogError`` naming the file, line and column for any bad cell, a repeated id (and
+    where it was first), or a file with no capture rows.
     """
     path = Path(path)
     with open(path, encoding="utf-8-sig", newline="") as f:
@@ -536,6 +537,7 @@ def read_csv_captures(path: str | os.PathLike) -> list[Capture]:
             raise CaptureLogError(f"{path}:1: joint columns must be q1..q{len(numbers)}")
         col = {h: i for i, h in enumerate(header)}
         captures: list[Capture] = []
+        first_line: dict[int, int] = {}  # capture id -> the line that used it first
         time = now_iso()
         for row in reader:
             lineno = reader.line_num
@@ -565,6 +567,10 @@ def read_csv_captures(path: str | os.PathLike) -> list[Capture]:
                 raise CaptureLogError(
                     f"{path}:{lineno}: column id: not an integer: {id_cell!r}"
                 ) from None
+            if cap_id in first_line:
+                raise CaptureLogError(f"{path}:{lineno}: column id: {cap_id} is already the "
+                                      f"id on line {first_line[cap_id]}")
+            first_line[cap_id] = lineno
             station = row[col["station"]].strip()
             if not station:
                 raise CaptureLogError(f"{path}:{lineno}: column station: empty")
@@ -581,9 +587,8 @@ def read_csv_captures(path: str | os.PathLike) -> list[Capture]:
                 )
             except ValidationError as exc:
                 raise CaptureLogError(f"{path}:{lineno}: {_validation_message(exc)}") from None
-    ids = [c.id for c in captures]
-    if len(set(ids)) != len(ids):
-        raise CaptureLogError(f"{path}: duplicate capture ids")
+    if not captures:
+        raise CaptureLogError(f"{path}: no capture rows below the header")
     return captures
 
 

@@ -258,7 +258,9 @@ def test_csv_export_import_round_trip(tmp_path):
         ("id,station,q1,x_mm,y_mm,z_mm\n1,T,1,nan,2,3\n", ":2: column x_mm: not finite"),
         ("id,station,q1,x_mm,y_mm,z_mm\n1,T,1,2,3\n", ":2: 5 cells"),
         ("id,station,q1,x_mm,y_mm,z_mm\nx,T,1,2,3,4\n", "column id: not an integer"),
-        ("id,station,q1,x_mm,y_mm,z_mm\n1,T,1,2,3,4\n1,T,1,2,3,4\n", "duplicate capture ids"),
+        ("id,station,q1,x_mm,y_mm,z_mm\n1,T,1,2,3,4\n\n1,T,1,2,3,4\n",
+         ":4: column id: 1 is already the id on line 2"),
+        ("id,station,q1,x_mm,y_mm,z_mm\n\n", ": no capture rows below the header"),
     ],
 )
 def test_bad_csv_names_file_line_and_column(tmp_path, csv_text, message):
