@@ -112,7 +112,8 @@ def find_reference_configuration(
     if not np.any(result.ok):
         raise CalibError(
             f"station at {list(station.xyz_mm)} mm is out of reach of robot {model.name!r} "
-            f"within its joint limits ({result.position_error_mm.min():.1f} mm at best)"
+            f"within its joint limits (the tool point gets no closer than "
+            f"{result.position_error_mm.min():.1f} mm)"
         )
     q_min, q_max = _limits_for_sampling(model)
     q = result.q_rad[result.ok]

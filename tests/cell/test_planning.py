@@ -53,7 +53,8 @@ def test_candidates_put_the_nominal_ball_inside_the_cube_within_joint_limits(nom
 
 
 def test_an_unreachable_station_or_a_margin_that_eats_the_cube_is_refused(nominal):
-    with pytest.raises(CalibError, match="out of reach"):
+    # The message says how far the station is out of reach: ~5000 mm less the HA06's ~1.9 m.
+    with pytest.raises(CalibError, match=r"out of reach .* no closer than 3\d{3}\.\d mm"):
         generate_candidates(nominal, StationPose(xyz_mm=(5000.0, 0.0, 0.0)), n_candidates=5)
     with pytest.raises(CalibError, match="margin_mm"):
         generate_candidates(nominal, STATION, margin_mm=2.5)
