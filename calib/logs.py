@@ -19,7 +19,10 @@ from calib.stations import PlatePose, StationPose
 
 
 def _capture_lines(path: Path) -> dict[int, int]:
-    """Capture id -> 1-based line number (the reader keeps records, not their lines)."""
+    """Capture id -> 1-based line number (the reader keeps records, not their lines).
+
+    An id used twice in one log is an error: reports name captures by id and line.
+    """
     lines: dict[int, int] = {}
     with open(path, encoding="utf-8", errors="replace") as f:
         for lineno, line in enumerate(f, start=1):
@@ -30,7 +33,12 @@ def _capture_lines(path: Path) -> dict[int, int]:
             except json.JSONDecodeError:
                 continue
             if isinstance(obj, dict) and obj.get("kind") == "capture" and "id" in obj:
-                lines.setdefault(obj["id"], lineno)
+                if obj["id"] in lines:
+                    raise CalibError(
+                        f"{path}:{lineno}: capture id {obj['id']} is already used on line "
+                        f"{lines[obj['id']]} (ids must be unique within a log)"
+                    )
+                lines[obj["id"]] = lineno
     return lines
 
 

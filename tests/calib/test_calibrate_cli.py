@@ -147,6 +147,18 @@ def test_nan_and_unknown_station_name_file_and_line(tmp_path, logs):
     assert code == 1 and f"{unknown}:5" in output and "S9" in output
 
 
+def test_a_capture_id_used_twice_in_one_log_names_both_lines(tmp_path, logs):
+    cal, _, _, _ = logs
+    lines = cal.read_text().splitlines()
+    again = json.loads(lines[9])
+    again["id"] = json.loads(lines[1])["id"]
+    dup = tmp_path / "dup.jsonl"
+    dup.write_text("\n".join([*lines[:9], json.dumps(again), *lines[10:]]) + "\n")
+    code, output = run("calibrate", dup, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and "Traceback" not in output
+    assert f"{dup}:10: capture id 1 is already used on line 2" in output
+
+
 def test_a_log_in_radians_is_refused_naming_the_header_line(tmp_path, logs):
     cal, _, _, _ = logs
     lines = cal.read_text().splitlines()
