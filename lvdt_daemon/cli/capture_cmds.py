@@ -23,6 +23,8 @@ SocketOpt = Annotated[
     typer.Option("--socket", envvar="LVDT_SOCKET", help="The daemon's Unix socket."),
 ]
 DEFAULT_SOCKET = Path("/run/lvdt/lvdtd.sock")
+# A capture still unanswered after this long is waiting for the ball: say so on stderr.
+SETTLE_NOTICE_S = 1.0
 
 
 def _client(socket: Path):
@@ -157,9 +159,20 @@ def capture(
         _capture_plan(socket, plan, force=force, tolerance=joint_tolerance,
                       pose_timeout=pose_timeout)
         return
+    import threading
+
+    # A ball already at rest is captured at once; say what we wait for only when it is not.
+    waiting = threading.Timer(SETTLE_NOTICE_S, typer.echo, args=(
+        "waiting for the ball to settle" + (f" (up to {timeout:g} s)" if timeout else "")
+        + "...",), kwargs={"err": True})
+    waiting.daemon = True
     with _client(socket) as client:
-        record = client.capture(_parse_joints(joints), station=station, tag=tag, force=force,
-                                timeout_s=timeout)
+        waiting.start()
+        try:
+            record = client.capture(_parse_joints(joints), station=station, tag=tag,
+                                    force=force, timeout_s=timeout)
+        finally:
+            waiting.cancel()
     typer.echo(json.dumps(record))
 
 

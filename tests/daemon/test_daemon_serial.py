@@ -42,7 +42,7 @@ def test_lvdtctl_capture_records_the_simulated_ball_and_the_sent_joints(short_di
             result = cli("capture", "--socket", sock, "--joints", ",".join(map(str, JOINTS)),
                          "--station", "S1", "--tag", "first")
             assert result.exit_code == 0, result.output
-            printed = json.loads(result.output)
+            printed = json.loads(result.stdout)  # a slow host may add a notice on stderr
             status = cli("status", "--socket", sock)
             assert status.exit_code == 0 and "connected" in status.output
             log_path = daemon.sessions.current.path
@@ -141,6 +141,12 @@ def test_unsettled_ball_is_rejected_or_recorded_flagged_when_forced(short_dir):
             with pytest.raises(ClientError, match=r"not settled: spread x=.* exceeds 0.01 mm"):
                 client.capture(JOINTS, timeout_s=0.4)
             assert daemon.sessions.current is None
+            # lvdtctl says what it waits for (a capture of a settled ball answers at once).
+            r = cli("capture", "--socket", str(settings.daemon.socket), "--joints",
+                    ",".join(map(str, JOINTS)), "--timeout", "1.6")
+            assert r.exit_code == 1
+            assert r.output.splitlines()[0] == "waiting for the ball to settle (up to 1.6 s)..."
+            assert r.output.splitlines()[1].startswith("error: capture rejected after 1.6 s")
             record = client.capture(JOINTS, force=True, tag="forced")
             assert record["flags"] == ["unsettled"]
             log = read_capture_log(daemon.sessions.current.path)
