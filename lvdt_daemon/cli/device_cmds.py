@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Annotated, TextIO
 
@@ -162,6 +163,14 @@ def decode(
     allow_missing_checksum: Annotated[
         bool, typer.Option("--allow-missing-checksum", help="ascii: accept lines without *HH.")
     ] = False,
+    progress: Annotated[
+        bool | None,
+        typer.Option(
+            "--progress/--no-progress",
+            help="Count decoded samples on stderr as it goes (default: when stderr is a "
+            "terminal and the samples are not printed to it).",
+        ),
+    ] = None,
 ) -> None:
     """Decode a recording through a sensor file into samples; health counters to stderr."""
     from drivers.codecs.dbc import DbcCodec
@@ -195,9 +204,13 @@ def decode(
         )
     out = open(output, "w", encoding="utf-8", newline="") if output else sys.stdout  # noqa: SIM115
     writer = SampleWriter(out, fmt, timed=protocol == "can")
+    shown = progress if progress is not None else _is_tty(sys.stderr) and not _is_tty(out)
+    meter = _Progress(str(input_path), tty=_is_tty(sys.stderr)) if shown else None
     try:
         for batch in batches:
             writer.write(batch)
+            if meter is not None:
+                meter.update(writer.count)
         out.flush()
     except BrokenPipeError:
         # The reader went away (``| head``): stop quietly, like any Unix filter.
@@ -206,8 +219,46 @@ def decode(
     finally:
         if output:
             out.close()
+    if meter is not None:
+        meter.done()
     counters = " ".join(f"{k}={v}" for k, v in health.as_dict().items())
     typer.echo(f"{input_path} ({protocol}): {writer.count} samples; {counters}", err=True)
+
+
+def _is_tty(stream: TextIO) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):  # replaced or closed
+        return False
+
+
+class _Progress:
+    """Prints "NAME: N samples so far" on stderr at the first batch and then every second; on a
+    terminal the line is rewritten in place, elsewhere one line each time."""
+
+    INTERVAL_S = 1.0
+
+    def __init__(self, name: str, *, tty: bool) -> None:
+        self.name = name
+        self.tty = tty
+        self._next = 0.0
+        self._shown = False
+
+    def update(self, count: int) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self.INTERVAL_S
+        self._shown = True
+        text = f"{self.name}: {count:,} samples so far"
+        if self.tty:
+            typer.echo("\r" + text, err=True, nl=False)
+        else:
+            typer.echo(text, err=True)
+
+    def done(self) -> None:
+        if self.tty and self._shown:
+            typer.echo("\r\x1b[K", err=True, nl=False)  # clear the line for the summary
 
 
 def simulate_device(

@@ -43,6 +43,18 @@ def test_decode_binary_dump_to_jsonl(tmp_path):
     assert "5 samples" in result.stderr and "discarded_bytes=5" in result.stderr
 
 
+def test_decode_progress_goes_to_stderr_only_when_asked(tmp_path):
+    dump = tmp_path / "adc.bin"
+    dump.write_bytes(b"".join(encode_binary_frame(f) for f in FRAMES))
+    out = tmp_path / "samples.jsonl"
+    result = run("decode", str(dump), "-o", str(out), "--progress")
+    assert result.exit_code == 0, result.output
+    assert f"{dump}: 5 samples so far" in result.stderr  # shown from the first batch on
+    assert len(out.read_text().splitlines()) == 5  # the samples are not mixed with it
+    quiet = run("decode", str(dump), "-o", str(out))  # stderr is not a terminal here
+    assert "so far" not in quiet.stderr and "5 samples;" in quiet.stderr
+
+
 def test_decode_ascii_dump_to_csv_with_a_sensor_file(tmp_path, skewed_sensor):
     sensor_file = tmp_path / "sensor.toml"
     skewed_sensor.save(sensor_file)
