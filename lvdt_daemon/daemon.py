@@ -348,10 +348,7 @@ class Daemon:
                 self.joint_source.move_to(joints_deg)
             return self._check_joints(joints_deg)
         source = self.settings.joints.joint_source
-        if self.joint_source is None:
-            raise CaptureRejected(
-                f"joints_deg is required: the joint source is {source!r} (pass --joints)"
-            )
+        self._require_joints_from_somewhere(joints_deg)
         reading = self.joint_source.joints_at(at_ns)
         if reading is None:
             raise CaptureRejected(f"no joint reading from the {source} joint source yet"
@@ -363,6 +360,13 @@ class Daemon:
                 f"(limit {self.settings.joints.joint_max_age_s} s)" + self._joint_line_trouble()
             )
         return self._check_joints(reading.joints_deg)
+
+    def _require_joints_from_somewhere(self, joints_deg) -> None:
+        if joints_deg is None and self.joint_source is None:
+            raise CaptureRejected(
+                "joints_deg is required: the joint source is "
+                f"{self.settings.joints.joint_source!r} (pass --joints)"
+            )
 
     def _joint_line_trouble(self) -> str:
         """``"; 12 lines refused, the last: ..."`` when the joint source refused lines."""
@@ -386,12 +390,16 @@ class Daemon:
         }
 
     def _capture(self, joints_deg, station, tag, force, timeout_s) -> tuple[dict, str]:
+        # Fail before waiting for the sensor on what the request itself gets wrong.
         if joints_deg is not None:
-            self._check_joints(joints_deg)  # fail before waiting for the sensor
+            self._check_joints(joints_deg)
+        self._require_joints_from_somewhere(joints_deg)
         sessions = self.sessions
         with sessions.lock:
             session = sessions.current
             mode = session.mode if session else "small_displacement"
+            if session is not None:
+                self._resolve_station(session, station)  # a typo fails before any waiting
         if mode == "single_point":
             joints = self._joints_for(joints_deg, time.monotonic_ns())
             xyz, extra = [0.0, 0.0, 0.0], {"n": 0}
@@ -421,10 +429,21 @@ class Daemon:
             return record.model_dump(exclude_none=True), session.name
 
     def _station_for(self, session, station: str | None) -> str:
+        """The capture's station id, declared first (unknown pose) where that is allowed."""
+        station, undeclared = self._resolve_station(session, station)
+        if undeclared:
+            # A one-off capture must not fail for lack of ceremony: declare the station with
+            # an unknown pose that calibration identifies.
+            session.writer.add_station(station, Station())
+        return station
+
+    def _resolve_station(self, session, station: str | None) -> tuple[str, bool]:
+        """(station id, whether it still has to be declared); ``SessionError`` if it may
+        not be used in ``session``. Writes nothing."""
         declared = session.writer.stations
         if station is None:
             if len(declared) == 1:
-                return next(iter(declared))
+                return next(iter(declared)), False
             if not declared:
                 station = self.settings.session.default_station
             else:
@@ -432,17 +451,15 @@ class Daemon:
                     f"name the station: session {session.name!r} has "
                     f"{', '.join(sorted(declared))}"
                 )
-        if station not in declared:
-            if not (session.auto or not declared):
-                raise SessionError(
-                    f"unknown station {station!r} in session {session.name!r} "
-                    f"(has {', '.join(sorted(declared))}); add it with "
-                    "'lvdtctl session station'"
-                )
-            # A one-off capture must not fail for lack of ceremony: declare the station with
-            # an unknown pose that calibration identifies.
-            session.writer.add_station(station, Station())
-        return station
+        if station in declared:
+            return station, False
+        if not (session.auto or not declared):
+            raise SessionError(
+                f"unknown station {station!r} in session {session.name!r} "
+                f"(has {', '.join(sorted(declared))}); add it with "
+                "'lvdtctl session station'"
+            )
+        return station, True
 
     # ----- sessions -----------------------------------------------------------------------
 

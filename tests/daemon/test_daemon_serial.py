@@ -147,6 +147,15 @@ def test_unsettled_ball_is_rejected_or_recorded_flagged_when_forced(short_dir):
             assert r.exit_code == 1
             assert r.output.splitlines()[0] == "waiting for the ball to settle (up to 1.6 s)..."
             assert r.output.splitlines()[1].startswith("error: capture rejected after 1.6 s")
+            # What the request gets wrong is said at once, not after the settle timeout.
+            with pytest.raises(ClientError, match="joints_deg is required"):
+                client.capture(timeout_s=0.4)
+            client.session_open("two", stations={"S1": {}, "S2": {}})
+            with pytest.raises(ClientError, match="unknown station 'S9'"):
+                client.capture(JOINTS, station="S9", timeout_s=0.4)
+            with pytest.raises(ClientError, match="name the station"):
+                client.capture(JOINTS, timeout_s=0.4)
+            client.session_close()
             record = client.capture(JOINTS, force=True, tag="forced")
             assert record["flags"] == ["unsettled"]
             log = read_capture_log(daemon.sessions.current.path)
