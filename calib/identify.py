@@ -128,6 +128,33 @@ class IdentificationResult:
         cov = self.covariance[: cols.size, : cols.size]
         return np.sqrt(np.einsum("mik,kl,mil->m", jac, cov, jac))
 
+    def residual_sigma_mm(self, problem: CalibrationProblem) -> np.ndarray:
+        """``(m,)`` one-sigma of the predicted residual at ``problem``'s captures (mm).
+
+        Propagates the robot parameters and the frames this result identified, with their
+        correlations: what a held-out residual at those frames should show (plus the noise).
+        Much smaller than :meth:`position_sigma_mm` when a frame was identified: what the
+        station's pose leaves open about the base-frame tool point cancels at that station.
+        Frames this result did not identify contribute nothing.
+        """
+        found = dict(self.stations)
+        held = replace(
+            problem,
+            model=self.model,
+            stations={k: found.get(k, v) for k, v in problem.stations.items()},
+            plates={k: self.plates.get(k, v) for k, v in problem.plates.items()},
+            free=self.problem.free,
+            identify_rotation=self.problem.identify_rotation,
+        )
+        unknowns = Unknowns(held, exclude=self.identifiability.removed)
+        _, jac = unknowns.residuals(unknowns.start(), jacobian=True)
+        index = {name: i for i, name in enumerate(self.names)}
+        cols = [k for k, name in enumerate(unknowns.names) if name in index]
+        rows = [index[unknowns.names[k]] for k in cols]
+        jac = jac.reshape(problem.n_captures, 3, -1)[:, :, cols]
+        cov = self.covariance[np.ix_(rows, rows)]
+        return np.sqrt(np.einsum("mik,kl,mil->m", jac, cov, jac))
+
 
 @dataclass
 class _Solution:
@@ -479,6 +506,7 @@ class Validation:
     residuals_after_mm: np.ndarray
     position_sigma_mm: np.ndarray
     capture_ids: list[int]
+    residual_sigma_mm: np.ndarray | None = None  # (m,), see residual_sigma_mm()
 
 
 def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Validation:
@@ -490,7 +518,9 @@ def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Vali
     its pose fitted to the held-out data with the robot held fixed; for "before" that
     flatters the nominal robot a little, so the improvement shown is, if anything, an
     understatement. ``position_sigma_mm`` ``(m,)`` is the predicted one-sigma uncertainty of
-    the calibrated tool point at each held-out pose.
+    the calibrated tool point (robot base frame) at each held-out pose;
+    ``residual_sigma_mm`` ``(m,)`` that of the "after" residual itself (robot and identified
+    frames together), the figure to compare with the "after" accuracy.
     """
 
     def residuals(
@@ -523,6 +553,7 @@ def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Vali
         residuals_after_mm=after,
         position_sigma_mm=result.position_sigma_mm(held_out.q_rad),
         capture_ids=list(held_out.capture_ids),
+        residual_sigma_mm=result.residual_sigma_mm(held_out),
     )
 
 

@@ -120,6 +120,10 @@ def report_dict(
             "position_sigma_mm_mean": float(np.mean(validation.position_sigma_mm)),
             "position_sigma_mm_max": float(np.max(validation.position_sigma_mm)),
         }
+        if validation.residual_sigma_mm is not None:
+            accuracy["validation"]["residual_sigma_mm_mean"] = float(
+                np.mean(validation.residual_sigma_mm)
+            )
         vb, va = _norms(validation.residuals_before_mm), _norms(validation.residuals_after_mm)
         out["validation_residuals"] = [
             {
@@ -127,6 +131,9 @@ def report_dict(
                 "before_norm_mm": float(vb[i]),
                 "after_norm_mm": float(va[i]),
                 "position_sigma_mm": float(validation.position_sigma_mm[i]),
+                "residual_sigma_mm": None
+                if validation.residual_sigma_mm is None
+                else float(validation.residual_sigma_mm[i]),
             }
             for i, cid in enumerate(validation.capture_ids)
         ]

@@ -65,10 +65,17 @@ def _summary(result, validation, written: Path, report_files) -> None:
     console.print(acc)
     console.print(f"noise estimate (residual sigma per axis): {result.noise_sigma_mm:.4g} mm")
     if validation is not None:
+        if validation.residual_sigma_mm is not None:
+            console.print(
+                "predicted 'after' error at the validation captures (one sigma, before "
+                f"noise): mean {validation.residual_sigma_mm.mean():.4g} mm, max "
+                f"{validation.residual_sigma_mm.max():.4g} mm"
+            )
         console.print(
-            "predicted position uncertainty at validation poses: mean "
-            f"{validation.position_sigma_mm.mean():.4g} mm, max "
-            f"{validation.position_sigma_mm.max():.4g} mm (one sigma)"
+            "predicted tool-point uncertainty in the robot base frame at those poses (one "
+            f"sigma): mean {validation.position_sigma_mm.mean():.4g} mm, max "
+            f"{validation.position_sigma_mm.max():.4g} mm (includes what the station poses "
+            "leave open, which a residual at the same station does not see)"
         )
     if result.outliers:
         verb = "dropped" if result.dropped else "kept (use --drop-outliers)"

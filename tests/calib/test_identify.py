@@ -213,6 +213,24 @@ def test_held_out_validation_improves(noisy):
     assert check.position_sigma_mm.shape == (30,)
 
 
+def test_predicted_validation_residual_matches_a_monte_carlo(simulated):
+    """``residual_sigma_mm`` predicts the held-out error of the calibrated robot and station
+    (30 noise draws, noise-free held-out captures); the robot-only base-frame figure is far
+    larger when the station pose was identified, so it cannot stand in for it."""
+    problem, _ = simulated("small_displacement", known=False, m=60, seed=5)
+    cal0, val = held_out_split(problem, fraction=0.25, seed=5)
+    rng = np.random.default_rng(5)
+    observed, predicted, base_frame = [], [], []
+    for _ in range(30):
+        cal = replace(cal0, xyz_mm=cal0.xyz_mm + rng.normal(0, 0.018, cal0.xyz_mm.shape))
+        check = validate(identify(cal), val)
+        observed.append(np.mean(np.sum(check.residuals_after_mm**2, axis=1)))
+        predicted.append(np.mean(check.residual_sigma_mm**2))
+        base_frame.append(np.mean(check.position_sigma_mm**2))
+    assert 0.8 < np.sqrt(np.mean(observed) / np.mean(predicted)) < 1.25
+    assert np.mean(base_frame) > 25 * np.mean(predicted)
+
+
 def test_bad_problems_are_calib_errors():
     model = ha06_nominal()
     st = {"S1": StationPose(known=True)}
