@@ -133,6 +133,7 @@ class Daemon:
         self.captures_rejected = 0
         self._capture_lock = threading.Lock()
         self._stop = threading.Event()
+        self._started = False
         self._stopped = False
         self._watchdog_thread: threading.Thread | None = None
         self._owns_joint_source = False
@@ -177,6 +178,7 @@ class Daemon:
             target=self._watchdog_loop, name="lvdtd-watchdog", daemon=True
         )
         self._watchdog_thread.start()
+        self._started = True
         log.info("lvdtd %s listening on %s", __version__, s.daemon.socket)
 
     def _start_joint_source(self) -> None:
@@ -230,7 +232,8 @@ class Daemon:
         if self._watchdog_thread is not None:
             self._watchdog_thread.join(timeout=2)
         self.notifier.close()
-        log.info("lvdtd stopped")
+        if self._started:  # after a failed start the error says it all
+            log.info("lvdtd stopped")
 
     def thread_native_ids(self) -> list[int]:
         """Native ids of the daemon's threads (for CPU accounting in bench/daemon.py)."""

@@ -9,6 +9,7 @@ import stat
 import pytest
 from typer.testing import CliRunner
 
+from drivers.errors import LvdtError
 from lvdt_daemon.capture_log import read_capture_log
 from lvdt_daemon.cli.app import app
 from lvdt_daemon.client import Client, ClientError
@@ -80,3 +81,13 @@ def test_a_socket_that_cannot_be_created_is_named_in_one_line(short_dir, pty_adc
     errors = [line for line in r.output.splitlines() if line.startswith("error:")]
     assert errors == [f"error: {long_socket}: cannot listen here: AF_UNIX path too long"]
     assert not (short_dir / "logs").exists()  # failed before touching the log directory
+
+
+def test_a_failed_start_says_only_why(short_dir, caplog):
+    settings = settings_for(short_dir, port="/dev/null-adc",
+                            socket=str(short_dir / ("s" * 120 + ".sock")))
+    daemon = Daemon(settings)
+    with caplog.at_level("INFO", logger="lvdt_daemon"):
+        with pytest.raises(LvdtError, match="cannot listen here"):
+            daemon.run()
+    assert "lvdtd stopped" not in caplog.text  # it never started
