@@ -223,6 +223,14 @@ def decode(
         meter.done()
     counters = " ".join(f"{k}={v}" for k, v in health.as_dict().items())
     typer.echo(f"{input_path} ({protocol}): {writer.count} samples; {counters}", err=True)
+    if writer.count == 0 and input_path.stat().st_size > 0:
+        if protocol != "can":
+            hint = "no samples decoded; check --protocol"
+        elif health.ignored_messages or health.malformed:
+            hint = "no sample messages; check --dbc/--message/--signal"
+        else:
+            hint = "python-can read no messages from it"
+        typer.echo(f"warning: {input_path}: {hint}", err=True)
 
 
 def _is_tty(stream: TextIO) -> bool:

@@ -53,6 +53,21 @@ def test_decode_progress_goes_to_stderr_only_when_asked(tmp_path):
     assert len(out.read_text().splitlines()) == 5  # the samples are not mixed with it
     quiet = run("decode", str(dump), "-o", str(out))  # stderr is not a terminal here
     assert "so far" not in quiet.stderr and "5 samples;" in quiet.stderr
+    assert "warning" not in quiet.stderr
+
+
+def test_decode_with_the_wrong_protocol_warns_that_nothing_decoded(tmp_path):
+    dump = tmp_path / "adc.txt"
+    dump.write_bytes(b"".join(encode_ascii_line(f) for f in FRAMES))
+    result = run("decode", str(dump), "--protocol", "binary")
+    assert result.exit_code == 0, result.output
+    assert f"warning: {dump}: no samples decoded; check --protocol" in result.stderr
+    log = tmp_path / "bus.log"
+    with can.Logger(log) as logger:  # a bus with other traffic only
+        logger.on_message_received(can.Message(arbitration_id=0x200, data=bytes(8)))
+    result = run("decode", str(log))
+    assert result.exit_code == 0, result.output
+    assert "no sample messages; check --dbc/--message/--signal" in result.stderr
 
 
 def test_decode_ascii_dump_to_csv_with_a_sensor_file(tmp_path, skewed_sensor):
