@@ -149,12 +149,40 @@ def _figure(width_in: float = 8.0, height_in: float = 4.5):
     return fig
 
 
-def _per_pose_axes(ax, before: np.ndarray, after: np.ndarray, title: str) -> None:
+def _per_pose_axes(
+    ax,
+    before: np.ndarray,
+    after: np.ndarray,
+    title: str,
+    *,
+    capture_ids: Sequence[int] = (),
+    outlier_ids: Sequence[int] = (),
+    sources: Sequence[str] | None = None,
+    outlier_sources: Sequence[str] = (),
+) -> None:
+    from matplotlib.ticker import MaxNLocator
+
     poses = np.arange(1, before.size + 1)
     ax.plot(poses, before, "o-", ms=3, lw=1, color="tab:red", label="before (nominal)")
     ax.plot(poses, after, "s-", ms=3, lw=1, color="tab:blue", label="after (calibrated)")
-    ax.set_yscale("log" if before.max() > 20 * max(after.max(), 1e-12) else "linear")
-    ax.set_xlabel("pose")
+    # Log scale when calibration gains more than 20x (medians: one outlier must not flatten
+    # every other capture onto the axis).
+    gain = np.median(before) / max(float(np.median(after)), 1e-12)
+    ax.set_yscale("log" if gain > 20 else "linear")
+    # Outliers are ringed and labelled with their capture id, to find them in the log
+    # (matched by file:line where known: ids restart in every log).
+    if sources and outlier_sources:
+        flagged = [i for i, src in enumerate(sources) if src in set(outlier_sources)]
+    else:
+        flagged = [i for i, cid in enumerate(capture_ids) if cid in set(outlier_ids)]
+    if flagged:
+        ax.plot(poses[flagged], after[flagged], "o", ms=9, mfc="none", color="black",
+                label="outlier (capture id)")
+        for i in flagged:
+            ax.annotate(f"{capture_ids[i]}", (poses[i], after[i]), textcoords="offset points",
+                        xytext=(4, 6), fontsize=8)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("capture, in log order (report.json: id and file:line of each)")
     ax.set_ylabel("position error [mm]")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
@@ -173,6 +201,10 @@ def plot_residuals_per_pose(
         _norms(result.residuals_before_mm),
         _norms(result.residuals_after_mm),
         f"Accuracy at the {result.problem.n_captures} calibration poses",
+        capture_ids=result.capture_ids,
+        outlier_ids=[] if result.dropped else result.outliers,
+        sources=result.problem.sources,
+        outlier_sources=[] if result.dropped else result.outlier_sources,
     )
     if validation is not None:
         ax = fig.add_subplot(panels, 1, 2)

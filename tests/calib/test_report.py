@@ -1,0 +1,39 @@
+"""The per-capture plot of the report: what an engineer looks for in it."""
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from calib.report import _per_pose_axes
+
+
+def _axes(before, after, **kwargs):
+    ax = Figure().add_subplot(1, 1, 1)
+    _per_pose_axes(ax, np.asarray(before), np.asarray(after), "t", **kwargs)
+    return ax
+
+
+def test_outliers_are_ringed_and_labelled_by_capture_id_and_keep_the_log_scale():
+    before = np.full(30, 12.0)
+    after = np.full(30, 0.05)
+    after[9] = 1.3  # one gross error: max ratio under 20x, typical ratio 240x
+    ids = list(range(101, 131))
+    ax = _axes(before, after, capture_ids=ids, outlier_ids=[110])
+    assert ax.get_yscale() == "log"
+    assert [t.get_text() for t in ax.texts] == ["110"]
+    assert "outlier (capture id)" in [line.get_label() for line in ax.get_lines()]
+
+
+def test_outliers_match_by_file_and_line_when_ids_repeat_across_logs():
+    sources = [f"a.jsonl:{i + 2}" for i in range(5)] + [f"b.jsonl:{i + 2}" for i in range(5)]
+    ids = [1, 2, 3, 4, 5] * 2
+    ax = _axes(np.full(10, 9.0), np.full(10, 0.02), capture_ids=ids, outlier_ids=[3],
+               sources=sources, outlier_sources=["b.jsonl:4"])
+    ringed = next(line for line in ax.get_lines() if line.get_label().startswith("outlier"))
+    assert list(ringed.get_xdata()) == [8]  # the 8th capture: b.jsonl line 4, not a.jsonl's
+
+
+def test_no_outlier_no_marks_and_integer_ticks():
+    ax = _axes([3.0, 2.0, 2.5], [2.9, 1.9, 2.4])
+    assert len(ax.texts) == 0 and ax.get_yscale() == "linear"
+    ticks = ax.xaxis.get_major_locator()()
+    assert np.allclose(ticks, np.round(ticks))
