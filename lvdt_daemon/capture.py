@@ -94,7 +94,8 @@ def evaluate_window(entries: list[Entry], rules: CaptureSettings) -> Verdict:
         worst = ", ".join(f"{a}={s:.4f}" for a, s in zip("xyz", spread, strict=True))
         problems.append(
             f"not settled: spread {worst} mm over {rules.settle_window_s} s exceeds "
-            f"{rules.settle_tolerance_mm} mm"
+            # Name the knob: a noisier sensor than the defaults assume needs it raised.
+            f"{rules.settle_tolerance_mm} mm (setting capture.settle_tolerance_mm)"
         )
         if "unsettled" not in flags:
             flags.append("unsettled")

@@ -138,7 +138,8 @@ def test_unsettled_ball_is_rejected_or_recorded_flagged_when_forced(short_dir):
         settings = settings_for(short_dir, port=device.path)
         with running_daemon(settings) as daemon, Client(settings.daemon.socket) as client:
             wait_connected(client)
-            with pytest.raises(ClientError, match=r"not settled: spread x=.* exceeds 0.01 mm"):
+            with pytest.raises(ClientError, match=r"not settled: spread x=.* exceeds 0.01 mm "
+                               r"\(setting capture.settle_tolerance_mm\)"):
                 client.capture(JOINTS, timeout_s=0.4)
             assert daemon.sessions.current is None
             # lvdtctl says what it waits for (a capture of a settled ball answers at once).
