@@ -129,6 +129,8 @@ def parse_request(line: bytes | str):
         obj = json.loads(line, parse_constant=_reject_constant)
     except ValueError as exc:
         raise RequestError(f"request is not JSON: {exc}") from None
+    except RecursionError:  # "[[[[...]]]]" within the line limit: not a request either
+        raise RequestError("request is not JSON we accept: nested too deeply") from None
     if not isinstance(obj, dict):
         raise RequestError(f"request must be a JSON object, got {type(obj).__name__}")
     rid = obj.get("id")

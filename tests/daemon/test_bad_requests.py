@@ -151,6 +151,9 @@ def test_unknown_commands_and_fields(pty_daemon):
         (b'{"cmd": "format_disk"}\n', "unknown cmd 'format_disk'"),
         (b'{"cmd": "capture", "joints": [0, 0, 0, 0, 0, 0]}\n', "joints: Extra inputs"),
         (b'[{"cmd": "capture"}]\n', "must be a JSON object"),
+        (b"[" * 30000 + b"]" * 30000 + b"\n", "nested too deeply"),  # RecursionError
+        (b'{"cmd": "note", "text": ' + b"{\"a\": " * 9000 + b"1" + b"}" * 9001 + b"\n",
+         "nested too deeply"),
         (b'{"cmd": "watch", "rate_hz": 0}\n', "rate_hz"),
         (b'{"cmd": "session_open", "name": "../../etc/passwd"}\n', "session name"),
         (b'{"cmd": "session_close"}\n', "no session is open"),
