@@ -17,6 +17,8 @@ from drivers.source import SampleSource, frames_to_samples
 
 PROTOCOLS = ("binary", "ascii")
 _ERRNO_REASONS = {errno.EIO: "eio", errno.ENODEV: "enodev", errno.ENXIO: "enodev"}
+# Most bytes taken in one non-blocking read (a saturated 921,600-baud line brings 92 per ms).
+READ_CHUNK = 1 << 16
 # A read that returns nothing this long before its timeout is an EOF, not a timeout.
 _EARLY_EMPTY_S = 0.005
 
@@ -107,6 +109,20 @@ class SerialSource(SampleSource):
             self._port.timeout = seconds
             self._timeout = seconds
 
+    def _drain(self) -> bytes:
+        """What else is already waiting, without blocking. pyserial's ``socket://`` reports
+        ``in_waiting`` as 1 ("readable"), not a byte count: without this a device server
+        would be read one byte per call, slower than the line brings them.
+        A loss seen here is left for the next read, which sees it again."""
+        port = self._port
+        try:
+            if not port.in_waiting:  # type: ignore[attr-defined]
+                return b""
+            self._set_timeout(0)
+            return port.read(READ_CHUNK)
+        except (serial.SerialException, OSError):
+            return b""
+
     def read(self, timeout: float) -> list[Sample]:
         port = self._port
         if not port.is_open:
@@ -122,6 +138,8 @@ class SerialSource(SampleSource):
             except (serial.SerialException, OSError) as exc:
                 self.health.disconnects += 1
                 raise _lost(exc, self.description) from None
+            if data:
+                data += self._drain()
             if data:
                 if self.raw_recorder is not None:
                     self.raw_recorder.write_bytes(data)

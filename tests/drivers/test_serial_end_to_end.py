@@ -143,6 +143,46 @@ def test_raw_recording_replays_to_the_same_frames(tmp_path, read_samples, read_u
     assert replay.health.discarded_bytes == src.health.discarded_bytes
 
 
+def test_socket_url_reads_what_arrived_together_and_sees_the_peer_close():
+    """A serial device server (``socket://``): pyserial's in_waiting there only says
+    "readable", so a burst must still come in a few reads, not one byte per read."""
+    import socket
+    import threading
+
+    from drivers.codecs.binary import encode_binary_frame
+    from drivers.sample import Frame
+
+    burst = b"".join(encode_binary_frame(Frame(k, k, (k, 0, 0), 0)) for k in range(50))
+    opened = threading.Event()
+    with socket.create_server(("127.0.0.1", 0)) as server:
+
+        def serve() -> None:
+            conn, _ = server.accept()
+            with conn:
+                opened.wait(5)  # pyserial flushes its input on open: send after that
+                conn.sendall(burst)
+                conn.recv(1)  # until the test is done reading
+
+        peer = threading.Thread(target=serve, name="socket-peer", daemon=True)
+        peer.start()
+        src = open_serial_source(f"socket://127.0.0.1:{server.getsockname()[1]}")
+        opened.set()
+        samples: list = []
+        reads = 0
+        while len(samples) < 50 and reads < 50:
+            samples += src.read(1.0)
+            reads += 1
+        src._port.write(b"!")  # let the peer close
+        with pytest.raises(DeviceLost) as lost:
+            for _ in range(10):
+                src.read(1.0)
+        src.close()
+        peer.join(5)
+    assert [s.seq for s in samples] == list(range(50))
+    assert reads <= 5, f"{reads} reads for one 1100-byte burst"
+    assert lost.value.reason == "eof"
+
+
 def test_loop_url_and_bad_configuration():
     from drivers.codecs.binary import encode_binary_frame
     from drivers.sample import Frame
