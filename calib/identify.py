@@ -103,6 +103,8 @@ class IdentificationResult:
     dropped: list[int] = field(default_factory=list)
     # "file:line" of each outlier (capture ids repeat across logs), when the problem has them
     outlier_sources: list[str] = field(default_factory=list)
+    # the problem's warnings (what loading skipped) and the solve's own
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def accuracy_before(self) -> Accuracy:
@@ -457,6 +459,16 @@ def identify(
         return again
     p, poses = unknowns.split(x)
     stations, plates = _stations_from(unknowns, poses)
+    warnings = list(problem.warnings)
+    n_eq, n_unknowns = res.size, x.size
+    if n_eq - n_unknowns < n_unknowns:
+        # The fit absorbs most of the noise: a tiny residual then proves nothing.
+        warnings.append(
+            f"only {n_eq - n_unknowns} degree(s) of freedom ({n_eq} equations for "
+            f"{n_unknowns} unknowns): the calibration residual, noise estimate and sigmas "
+            f"are unreliable; capture at least {-(-2 * n_unknowns // 3)} poses, or check "
+            "the result on a --validate log"
+        )
     sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     estimates = [
         Estimate(
@@ -493,6 +505,7 @@ def identify(
         noise_sigma_mm=sigma,
         outliers=outlier_ids,
         outlier_sources=outlier_sources,
+        warnings=warnings,
     )
 
 

@@ -111,7 +111,7 @@ def report_dict(
             }
             for i, cid in enumerate(result.capture_ids)
         ],
-        "warnings": list(prob.warnings),
+        "warnings": list(result.warnings),
     }
     if validation is not None:
         accuracy["validation"] = {

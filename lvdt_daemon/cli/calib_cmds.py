@@ -29,7 +29,7 @@ def _summary(result, validation, written: Path, report_files) -> None:
         f"{'converged' if result.converged else 'NOT converged'} in {result.iterations} "
         f"iterations ({result.message})"
     )
-    for warning in prob.warnings:
+    for warning in result.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
     ident = result.identifiability
     console.print(

@@ -289,3 +289,21 @@ def test_outliers_are_named_by_file_and_line(tmp_path, monkeypatch):
                        "--out", tmp_path / "cal.toml", "--drop-outliers")
     assert code == 0, output
     assert f"7 ({second}:8): dropped" in output
+
+
+def test_a_barely_determined_calibration_is_flagged_not_presented_as_accurate(tmp_path, logs):
+    """8 captures for 23 unknowns: a residual of ~0 proves nothing, and the user is told."""
+    cal, _, _, _ = logs
+    lines = cal.read_text().splitlines()
+    few = tmp_path / "few.jsonl"
+    few.write_text("\n".join(lines[:1] + [ln for ln in lines[1:] if '"flags": []' in ln][:8])
+                   + "\n")
+    code, output = run("calibrate", few, "--robot", NOMINAL_PATH, "--out", tmp_path / "x.toml",
+                       "--json")
+    assert code == 0, output
+    warnings = json.loads(output)["warnings"]
+    assert any("only 1 degree(s) of freedom (24 equations for 23 unknowns)" in w
+               for w in warnings), warnings
+    code, output = run("calibrate", cal, "--robot", NOMINAL_PATH, "--out", tmp_path / "y.toml",
+                       "--json")
+    assert not any("degree(s) of freedom" in w for w in json.loads(output)["warnings"])
