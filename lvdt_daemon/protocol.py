@@ -22,6 +22,7 @@ RequestId = Annotated[str, Field(max_length=200)] | int | None
 Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Vec3 = Annotated[list[Number], Field(min_length=3, max_length=3)]
 Name = Annotated[str, Field(min_length=1, max_length=100)]
+MIN_WATCH_HZ = 1 / 60
 
 
 class RequestError(ValueError):
@@ -48,7 +49,8 @@ class Poll(_Req):
 class Watch(_Req):
     cmd: Literal["watch"]
     enable: bool = True
-    rate_hz: Annotated[Number, Field(gt=0, le=1000)] = 10.0
+    # At least one update a minute: a vanishing rate overflowed the stream's timer.
+    rate_hz: Annotated[Number, Field(ge=MIN_WATCH_HZ, le=1000)] = 10.0
     stream: Literal["sample", "status"] = "sample"
 
 

@@ -155,6 +155,8 @@ def test_unknown_commands_and_fields(pty_daemon):
         (b'{"cmd": "note", "text": ' + b"{\"a\": " * 9000 + b"1" + b"}" * 9001 + b"\n",
          "nested too deeply"),
         (b'{"cmd": "watch", "rate_hz": 0}\n', "rate_hz"),
+        (b'{"cmd": "watch", "rate_hz": 1e-300}\n', "rate_hz: Input should be greater than "
+         "or equal to 0.0166"),  # its period overflowed select() and killed the handler
         (b'{"cmd": "session_open", "name": "../../etc/passwd"}\n', "session name"),
         (b'{"cmd": "session_close"}\n', "no session is open"),
         (b'{"cmd": "capture", "joints_deg": [0, 0, 0, 0, 0, 0], "id": 7, "force": "no"}\n',
