@@ -101,11 +101,6 @@ class SocketcandServer:
             self._threads.append(thread)
         return self
 
-    @property
-    def client_count(self) -> int:
-        with self._lock:
-            return len(self._clients)
-
     def _accept_loop(self) -> None:
         assert self._listener is not None
         while not self._stop.is_set():
