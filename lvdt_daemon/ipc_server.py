@@ -286,6 +286,10 @@ class ClientHandler:
         except OSError as exc:
             log.exception("I/O error serving %s", req.cmd)
             reply = self._error(f"daemon I/O error: {exc}")
+        except Exception as exc:  # a daemon bug: say so, keep this client and the daemon
+            log.exception("internal error serving %s", req.cmd)
+            reply = self._error(f"daemon internal error serving {req.cmd}: "
+                                f"{type(exc).__name__}: {exc}")
         if req.id is not None:
             reply["id"] = req.id
         self.send(reply)

@@ -194,3 +194,21 @@ def test_huge_lines(pty_daemon):
 
     check()
     _nothing_written(daemon)
+
+
+def test_a_daemon_bug_in_one_request_is_an_error_reply_not_a_lost_connection(pty_daemon,
+                                                                               monkeypatch):
+    daemon, client, _, _ = pty_daemon
+
+    def broken_status():
+        raise KeyError("ring")
+
+    monkeypatch.setattr(daemon, "status", broken_status)
+    conn = RawConnection(daemon.settings.daemon.socket)
+    try:
+        reply = conn.ask(b'{"cmd": "status", "id": 3}\n')
+        assert reply == {"class": "error", "id": 3,
+                         "error": "daemon internal error serving status: KeyError: 'ring'"}
+        assert conn.ask(b'{"cmd": "poll"}\n')["class"] == "poll"  # same connection, still up
+    finally:
+        conn.close()
