@@ -785,18 +785,21 @@ def run_beyond(
     return BeyondStudy(settings, by_range)
 
 
-def plot_beyond(result: BeyondStudy, path: str | Path) -> Path:
-    """A PNG per orientation range: mean validation error vs poses for every set-up (log-log),
-    with the laser tracker's reference and the 2x band."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def beyond_figure(result: BeyondStudy):
+    """The figure of :func:`plot_beyond`: a panel per orientation range, mean validation error
+    vs poses for every set-up (log-log, ticks at the pose counts run), the laser tracker's
+    2x line, one legend under the panels (inside a panel it hid the curves)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import NullFormatter
 
     ranges = list(result.by_range)
-    fig, axes = plt.subplots(1, len(ranges), figsize=(5.5 * len(ranges), 4.5), squeeze=False)
-    for ax, rng_deg in zip(axes[0], ranges, strict=True):
+    fig = Figure(figsize=(5.5 * len(ranges), 5.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(ranges), squeeze=False)[0]
+    for ax, rng_deg in zip(axes, ranges, strict=True):
         runs = result.by_range[rng_deg]
+        counts = sorted({r.setup.n_poses for r in runs})
         for label in dict.fromkeys(r.setup.label for r in runs):
             mine = sorted(
                 (r for r in runs if r.setup.label == label), key=lambda r: r.setup.n_poses
@@ -816,13 +819,19 @@ def plot_beyond(result: BeyondStudy, path: str | Path) -> Path:
         ax.axhline(2 * reference, color="k", lw=0.8, ls=":", label="2x laser tracker")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.set_xticks(counts, labels=[str(n) for n in counts])
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("poses")
         ax.set_ylabel("mean validation error [mm]")
         ax.set_title(f"orientation range {rng_deg:g} deg")
         ax.grid(alpha=0.3, which="both")
-    axes[0][0].legend(fontsize=6)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=7)
+    return fig
+
+
+def plot_beyond(result: BeyondStudy, path: str | Path) -> Path:
+    """Save :func:`beyond_figure` as a PNG."""
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    beyond_figure(result).savefig(path, dpi=110)
     return path

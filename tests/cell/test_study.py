@@ -97,6 +97,10 @@ def test_beyond_runs_every_setup_and_answers_the_2x_question(tmp_path):
     json.dumps(result.as_dict())  # the saved payload is plain JSON
     png = study.plot_beyond(result, tmp_path / "beyond.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    fig = study.beyond_figure(result)
+    (ax,) = fig.axes
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["24"]  # pose counts, not 10^x
+    assert ax.get_legend() is None and len(fig.legends) == 1  # the legend hides no curve
 
 
 def test_narrowed_joint_limits_hold_for_every_simulated_pose():
