@@ -308,6 +308,14 @@ def simulate_device(
     duration_s: Annotated[
         float, typer.Option("--duration", help="Stop after this many seconds (0: at Ctrl-C).")
     ] = 0.0,
+    commands: Annotated[
+        bool,
+        typer.Option(
+            "--commands",
+            help="Read fault commands from stdin, one per line (drop 3, unplug, replug, "
+            "move X,Y,Z, clear, quit, ...; 'help' lists them).",
+        ),
+    ] = False,
 ) -> None:
     """Run the simulated ADC on a new pty (printing its path) or on a CAN channel."""
     from drivers.errors import ConfigError
@@ -379,6 +387,13 @@ def simulate_device(
         else:
             raise ConfigError(f"unknown transport {transport!r}; choose pty or can")
         sys.stdout.flush()
+        if commands:
+            from lvdt_daemon.cli.sim_console import HELP, start_console
+
+            typer.echo(HELP, err=True)
+            start_console(
+                sys.stdin, adc, devices[0], say=lambda m: typer.echo(m, err=True), on_quit=stop.set
+            )
         try:
             stop.wait(duration_s if duration_s > 0 else None)
         except KeyboardInterrupt:

@@ -214,6 +214,52 @@ def test_simulate_device_serves_socketcand_to_another_process():
     assert samples[-1].xyz_mm == pytest.approx((0.0, 2.0, -2.0), abs=1e-4)
 
 
+def test_simulate_device_takes_fault_commands_on_stdin(tmp_path, read_samples, read_until):
+    from drivers.errors import DeviceLost
+    from drivers.source import open_serial_source
+
+    link = tmp_path / "adc"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from lvdt_daemon.cli import main; main()", "simulate-device",
+         "--link", str(link), "--commands", "--duration", "30"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
+
+    def command(line: str) -> str:
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+        return proc.stderr.readline().strip()  # each command is answered on stderr
+
+    try:
+        assert proc.stdout.readline().startswith("pty /dev/")
+        assert proc.stderr.readline().startswith("commands: garbage")
+        with open_serial_source(str(link)) as src:
+            read_samples(src, 5)
+            assert command("drop 3") == "ok: drop 3"
+            read_until(src, lambda s: s.health.seq_gaps == 3)
+            assert command("move 1,-2,0.5") == "ok: move 1,-2,0.5"
+            assert read_samples(src, 50)[-1].xyz_mm == pytest.approx((1, -2, 0.5), abs=1e-4)
+            assert command("unplug").startswith("ok: unplug")
+            with pytest.raises(DeviceLost):
+                for _ in range(20):
+                    src.read(0.2)
+        assert command("fly away").startswith("error: unknown command 'fly'")
+        assert command("drop -1") == "error: drop: expected a number >= 0, got -1"
+        assert command("replug").startswith("ok: replug (pty /dev/")
+        with open_serial_source(str(link)) as again:
+            assert read_samples(again, 3)[-1].xyz_mm == pytest.approx((1, -2, 0.5), abs=1e-4)
+        proc.stdin.write("quit\n")
+        proc.stdin.close()
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        for pipe in (proc.stdin, proc.stdout, proc.stderr):
+            pipe.close()
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
