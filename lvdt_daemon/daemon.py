@@ -365,10 +365,17 @@ class Daemon:
         return self._check_joints(reading.joints_deg)
 
     def _require_joints_from_somewhere(self, joints_deg) -> None:
-        if joints_deg is None and self.joint_source is None:
+        if joints_deg is not None:
+            return
+        if self.joint_source is None:
             raise CaptureRejected(
                 "joints_deg is required: the joint source is "
                 f"{self.settings.joints.joint_source!r} (pass --joints)"
+            )
+        if hasattr(self.joint_source, "latest") and self.joint_source.latest() is None:
+            raise CaptureRejected(
+                f"no joint reading from the {self.settings.joints.joint_source} joint source "
+                "yet" + self._joint_line_trouble()
             )
 
     def _joint_line_trouble(self) -> str:

@@ -13,6 +13,7 @@ from drivers.sim import SimulatedPtyDevice
 from lvdt_daemon.capture_log import read_capture_log
 from lvdt_daemon.cli.app import app
 from lvdt_daemon.client import Client, ClientError
+from lvdt_daemon.joints import SimulatedJoints
 from tests.daemon.conftest import (
     BALL_MM,
     JOINTS,
@@ -151,6 +152,12 @@ def test_unsettled_ball_is_rejected_or_recorded_flagged_when_forced(short_dir):
             # What the request gets wrong is said at once, not after the settle timeout.
             with pytest.raises(ClientError, match="joints_deg is required"):
                 client.capture(timeout_s=0.4)
+            # A simulated robot that has reported nothing yet: said at once too.
+            daemon.settings.joints.joint_source = "sim"
+            daemon.joint_source = SimulatedJoints()
+            with pytest.raises(ClientError, match="no joint reading from the sim joint source"):
+                client.capture(timeout_s=0.4)
+            daemon.settings.joints.joint_source, daemon.joint_source = "request", None
             client.session_open("two", stations={"S1": {}, "S2": {}})
             with pytest.raises(ClientError, match="unknown station 'S9'"):
                 client.capture(JOINTS, station="S9", timeout_s=0.4)
