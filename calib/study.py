@@ -535,15 +535,15 @@ def paper_payload(results: Sequence[SetupResult], settings: StudySettings) -> di
     }
 
 
-def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: int = 0) -> Path:
-    """A PNG like the paper's Fig. 8: error at each validation point per set-up (one trial),
-    and mean validation error over trials beside the paper's."""
-    import matplotlib
+def validation_figure(results: Sequence[SetupResult], *, trial: int = 0):
+    """The figure of :func:`plot_validation`. The per-point panel is log-scaled: the set-ups
+    differ by 100x, and on a linear axis the laser tracker's line lay on the axis."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_points, ax_bars) = plt.subplots(1, 2, figsize=(12, 4.5), width_ratios=(2, 1))
+    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_points, ax_bars = fig.subplots(1, 2, width_ratios=(2, 1))
     markers = "osd^vx"
     for i, r in enumerate(results):
         errors = r.trials[trial].val_errors_mm
@@ -551,11 +551,12 @@ def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: 
         ax_points.plot(
             np.arange(1, len(errors) + 1), errors, marker=markers[i % 6], ms=4, label=label
         )
+    ax_points.set_yscale("log")
     ax_points.set_xlabel("validation point")
     ax_points.set_ylabel("position error [mm]")
     ax_points.set_title(f"Robot accuracy at {len(errors)} validation points (trial {trial + 1})")
     ax_points.grid(alpha=0.3)
-    ax_points.legend(fontsize=8)
+    ax_points.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     x = np.arange(len(results))
     means = [r.mean("val_mean_mm") for r in results]
     spreads = [r.std("val_mean_mm") for r in results]
@@ -566,10 +567,14 @@ def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: 
     ax_bars.set_ylabel("mean validation error [mm]")
     ax_bars.set_title(f"over {len(results[0].trials)} trials")
     ax_bars.legend(fontsize=8)
-    fig.tight_layout()
+    return fig
+
+
+def plot_validation(results: Sequence[SetupResult], path: str | Path, *, trial: int = 0) -> Path:
+    """A PNG like the paper's Fig. 8: error at each validation point per set-up (one trial),
+    and mean validation error over trials beside the paper's."""
     path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    validation_figure(results, trial=trial).savefig(path, dpi=120)
     return path
 
 

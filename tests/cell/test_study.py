@@ -153,6 +153,15 @@ def test_cli_paper_prints_tables_beside_the_paper_and_writes_files(tmp_path):
     assert (tmp_path / "paper_fig8.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_fig8_shows_every_setup_on_a_log_axis(paper_results):
+    """The set-ups differ by ~100x: on a linear axis the laser tracker lay on the axis."""
+    points, bars = study.validation_figure(paper_results).axes
+    assert points.get_yscale() == "log"
+    lines = points.get_lines()
+    assert len(lines) == 4 and all(len(line.get_ydata()) == SMALL.n_validation for line in lines)
+    assert bars.get_yscale() == "linear"  # the bars beside the paper's Table 5 stay linear
+
+
 def test_cli_bad_pose_counts_is_one_line_error(tmp_path):
     result = CliRunner().invoke(
         app, ["study", "beyond", "--pose-counts", "50,lots", "--out", str(tmp_path)]
