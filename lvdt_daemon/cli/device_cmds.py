@@ -82,6 +82,14 @@ def parse_xyz(text: str, option: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def refuse_overwriting(output: Path, source: Path, option: str) -> None:
+    """An output naming the input file would truncate it before it is read."""
+    from drivers.errors import ConfigError
+
+    if output.exists() and source.exists() and os.path.samefile(output, source):
+        raise ConfigError(f"{output}: is the input file; give {option} another path")
+
+
 def load_sensor(path: Path | None):
     from drivers.sensor_model import SensorModel
 
@@ -202,6 +210,8 @@ def decode(
             health=health,
             allow_missing_checksum=allow_missing_checksum,
         )
+    if output is not None:
+        refuse_overwriting(output, input_path, "--output")
     out = open(output, "w", encoding="utf-8", newline="") if output else sys.stdout  # noqa: SIM115
     writer = SampleWriter(out, fmt, timed=protocol == "can")
     shown = progress if progress is not None else _is_tty(sys.stderr) and not _is_tty(out)
@@ -461,6 +471,7 @@ def fit_sensor(
     from drivers.errors import ConfigError
     from drivers.sensor_model import FitError, fit_sensor_model
 
+    refuse_overwriting(out, points, "--out")
     counts, xyz, lines = read_fit_points(points)
     try:
         model, report = fit_sensor_model(

@@ -109,6 +109,21 @@ def test_decode_can_logs(tmp_path, suffix):
     assert ("bus_off=1" in result.stderr) == (suffix == ".blf")
 
 
+def test_output_naming_the_input_is_refused_and_the_input_kept(tmp_path):
+    dump = tmp_path / "adc.bin"
+    recording = b"".join(encode_binary_frame(f) for f in FRAMES)
+    dump.write_bytes(recording)
+    result = run("decode", str(dump), "-o", str(tmp_path / "." / "adc.bin"))
+    assert result.exit_code == 1
+    assert "adc.bin: is the input file; give --output another path" in result.stderr
+    assert dump.read_bytes() == recording
+    points = tmp_path / "points.csv"
+    points.write_text("c0,c1,c2,x_mm,y_mm,z_mm\n")
+    result = run("fit-sensor", str(points), "--out", str(points), "--serial", "X")
+    assert result.exit_code == 1 and "give --out another path" in result.stderr
+    assert points.read_text() == "c0,c1,c2,x_mm,y_mm,z_mm\n"
+
+
 def test_decode_errors_are_one_line(tmp_path):
     result = run("decode", str(tmp_path / "missing.bin"))
     assert result.exit_code == 1 and "missing.bin: no such file" in result.stderr
