@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 
 
-def _summary(result, validation, written: Path, report_files) -> None:
+def _summary(result, validation, written: Path, report_files, *, fitted_frames=()) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
@@ -63,6 +63,12 @@ def _summary(result, validation, written: Path, report_files) -> None:
     if validation is not None:
         row("validation", validation.before, validation.after)
     console.print(acc)
+    if validation is not None and fitted_frames:
+        # Otherwise the two "before" columns look contradictory (13 mm vs 3 mm, say).
+        console.print(
+            f"validation 'before': the nominal robot with {', '.join(fitted_frames)} fitted "
+            "to the validation captures (calibration 'before' uses the logged guess)"
+        )
     console.print(f"noise estimate (residual sigma per axis): {result.noise_sigma_mm:.4g} mm")
     if validation is not None:
         if validation.residual_sigma_mm is not None:
@@ -194,7 +200,11 @@ def calibrate(
         data["calibrated_model"] = str(written)
         typer.echo(json.dumps(data, indent=2, allow_nan=False))
         return
-    _summary(result, validation, written, files)
+    unknown = [] if held_out is None else [
+        f"station {sid}" for sid, st in held_out.stations.items()
+        if not st.known and st.plate is None and sid in held_out.station_ids
+    ] + [f"plate {pid}" for pid, pl in held_out.plates.items() if not pl.known]
+    _summary(result, validation, written, files, fitted_frames=unknown)
 
 
 def register(app: typer.Typer) -> None:

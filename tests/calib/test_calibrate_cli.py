@@ -104,6 +104,12 @@ def test_holdout_split_and_json(tmp_path, logs):
     data = json.loads(output)
     assert data["captures"] + data["accuracy"]["validation"]["after"]["n"] == 39
     code, output = run("calibrate", cal, "--robot", "ha06", "--out", tmp_path / "c.toml",
+                       "--holdout", "0.25")
+    assert code == 0, output
+    # The unknown station's pose is fitted for the nominal robot at the held-out captures:
+    # said, since that "before" is far below the calibration one.
+    assert "validation 'before': the nominal robot with station S1 fitted" in output
+    code, output = run("calibrate", cal, "--robot", "ha06", "--out", tmp_path / "c.toml",
                        "--holdout", "0.25", "--validate", cal)
     assert code == 1 and "not both" in output
 
