@@ -123,6 +123,8 @@ class SimulatedAdc:
         xyz = np.asarray(xyz_mm, dtype=float)
         if xyz.shape != (3,):
             raise ValueError(f"xyz_mm must have shape (3,), got {xyz.shape}")
+        if not np.all(np.isfinite(xyz)):  # would stop the device's thread at the next tick
+            raise ValueError(f"xyz_mm must be finite, got {xyz.tolist()}")
         with self._lock:
             self._pushed = xyz
             self._position_fn = None

@@ -81,6 +81,9 @@ def test_fault_injection_is_exact_sample_by_sample():
     assert [t.frame.seq for t in ticks[2:]] == [2, 3, 4, 5]
     with pytest.raises(ConfigError, match="unknown fault 'melt'"):
         adc.inject("melt")
+    with pytest.raises(ValueError, match="finite"):
+        adc.set_position((0.0, float("nan"), 0.0))
+    assert adc.tick(0.006).frame is not None  # the device goes on
 
 
 def test_saturation_beyond_full_scale_sets_status_bits(read_samples):
