@@ -169,6 +169,12 @@ class Daemon:
             on_state=self._on_device_state,
             device_label=device_label(s) if self._own_factory else None,
         )
+        resumed = self.sessions.current
+        if resumed is not None and resumed.raw_recordings:
+            try:
+                self._start_raw_recording(resumed)
+            except (OSError, LvdtError) as exc:
+                log.error("session %s: raw recording not resumed: %s", resumed.name, exc)
         self.server.serve()
         # READY as soon as clients are served, before the device (which may be missing) and
         # before any STATUS the acquisition thread sends.
@@ -489,9 +495,14 @@ class Daemon:
         from drivers.raw_record import open_raw_recorder
 
         suffix = ".log" if self.raw_kind == "can" else ".raw"
-        path = Path(session.path).with_suffix(suffix)
+        log_path = Path(session.path)
+        # NAME.raw; after a crash-restart NAME.resumed-1.raw, ... (each file replays alone).
+        k = session.raw_recordings
+        path = log_path.with_name(log_path.stem + (f".resumed-{k}" if k else "") + suffix)
+        recorder = open_raw_recorder(path, kind=self.raw_kind)
         session.raw_path = path
-        self.acquisition.raw_recorder = open_raw_recorder(path, kind=self.raw_kind)
+        session.raw_recordings += 1
+        self.acquisition.raw_recorder = recorder
         session.writer.event(event="raw_recording", path=str(path), transport=self.raw_kind)
 
     def _stop_raw_recording(self) -> None:

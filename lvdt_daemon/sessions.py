@@ -47,6 +47,9 @@ class Session:
         self.auto = auto
         self.captures = 0
         self.raw_path: Path | None = None
+        # Raw recordings the session's log names (one per daemon run): a session resumed
+        # after a crash records raw again, into a new file.
+        self.raw_recordings = 0
 
     @property
     def mode(self) -> str:
@@ -133,6 +136,8 @@ class SessionManager:
         with self.lock:
             self.current = Session(name, writer, auto=name.startswith("auto-"))
             self.current.captures = len(log_read.captures)
+            self.current.raw_recordings = sum(1 for e in log_read.events
+                                              if e.event == "raw_recording")
             writer.event(event="session_resumed", reason="daemon restarted")
         log.info("resumed session %s (%d captures)", name, self.current.captures)
         return self.current

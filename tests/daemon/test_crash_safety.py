@@ -113,3 +113,57 @@ def test_sigkill_after_acknowledged_captures_loses_none(short_dir):
     assert [c.id for c in final.captures] == [*written, written[-1] + 1]
     events = [e.event for e in final.events]
     assert "session_resumed" in events and events[-1] == "session_closed"
+
+
+def _decoded_seqs(raw: Path) -> set[int]:
+    import json
+
+    from typer.testing import CliRunner
+
+    from lvdt_daemon.cli.app import app
+
+    sensor = raw.parent.parent / "sensor.toml"
+    r = CliRunner().invoke(app, ["decode", str(raw), "--sensor", str(sensor),
+                                 "--protocol", "binary"])
+    assert r.exit_code == 0, r.output
+    return {json.loads(line)["seq"] for line in r.stdout.splitlines() if line.startswith("{")}
+
+
+def _wait_for_samples_recorded(client: Client) -> None:
+    # A capture averages the ring's newest samples: let a window's worth arrive after the
+    # recording started, so the captured ones are all in it.
+    start = client.status()["samples"]
+    wait_until(lambda: client.status()["samples"] > start + 300, what="samples")
+
+
+def test_a_raw_session_resumed_after_a_crash_records_raw_again(short_dir):
+    adc = make_adc()
+    with SimulatedPtyDevice(adc, link_path=short_dir / "adc") as device:
+        proc = _start_daemon(short_dir, device.path)
+        try:
+            with _connect(short_dir, proc) as client:
+                client.session_open("rawcrash", raw=True)
+                _wait_for_samples_recorded(client)
+                before = client.capture(JOINTS, tag="before crash")
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+            proc = _start_daemon(short_dir, device.path)
+            with _connect(short_dir, proc) as client:
+                session = client.status()["session"]
+                assert session["name"] == "rawcrash"
+                assert session["raw"] == str(short_dir / "logs" / "rawcrash.resumed-1.raw")
+                _wait_for_samples_recorded(client)
+                after = client.capture(JOINTS, tag="after restart")
+            proc.send_signal(signal.SIGTERM)
+            proc.communicate(timeout=15)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    log = read_capture_log(short_dir / "logs" / "rawcrash.jsonl")
+    raws = [Path(e.path) for e in log.events if e.event == "raw_recording"]
+    assert [p.name for p in raws] == ["rawcrash.raw", "rawcrash.resumed-1.raw"]
+    # Each file replays alone and holds the samples of the captures taken while it recorded.
+    for raw, record in zip(raws, (before, after), strict=True):
+        seqs = _decoded_seqs(raw)
+        assert record["seq"][0] in seqs and record["seq"][1] in seqs
