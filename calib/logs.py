@@ -94,8 +94,12 @@ def problem_from_logs(
     origin: dict[str, Path] = {}
     plate_origin: dict[str, Path] = {}
     first = None
+    seen: dict[Path, Path] = {}
     for raw_path in paths:
         path = Path(raw_path)
+        same = seen.setdefault(path.resolve(), path)
+        if same is not path:  # its captures would count twice and halve every sigma
+            raise CalibError(f"{path}: this log is given twice (also as {same})")
         log = read_capture_log(path)
         warnings.extend(log.warnings)
         head = log.header
@@ -147,6 +151,10 @@ def problem_from_logs(
                 "include_flagged / --include-flagged)"
             )
     assert first is not None
+    if not q_deg:
+        names = ", ".join(str(p) for p in paths)
+        why = "; ".join(w for w in warnings if "flagged" in w) or "the logs have no captures"
+        raise CalibError(f"{names}: no usable capture ({why})")
     n = model.n_joints
     problem = CalibrationProblem(
         model=model,

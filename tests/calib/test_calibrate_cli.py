@@ -313,3 +313,15 @@ def test_a_barely_determined_calibration_is_flagged_not_presented_as_accurate(tm
     code, output = run("calibrate", cal, "--robot", NOMINAL_PATH, "--out", tmp_path / "y.toml",
                        "--json")
     assert not any("degree(s) of freedom" in w for w in json.loads(output)["warnings"])
+
+
+def test_no_usable_capture_and_a_log_given_twice_are_one_line_errors(tmp_path, logs):
+    cal, _, _, problem = logs
+    flagged = write_log(tmp_path / "flagged.jsonl", problem,
+                        flags_at=range(problem.n_captures))
+    code, output = run("calibrate", flagged, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and "Traceback" not in output, output
+    assert "no usable capture" in output and "skipped 40 flagged" in output
+    again = cal.parent / ".." / cal.parent.name / cal.name  # the same file, spelled otherwise
+    code, output = run("calibrate", cal, again, "--robot", NOMINAL_PATH, "--out", tmp_path / "x")
+    assert code == 1 and "this log is given twice" in output, output
