@@ -152,7 +152,8 @@ class DbcCodec:
     """Decodes (and, for the simulator, encodes) one DBC message carrying a sample.
 
     ``dbc``: a path (default: the shipped DBC). ``message``: a message name or frame id
-    (default: ``LVDT_SAMPLE``, or the DBC's only message). ``signals``: role -> signal
+    (an int, or text such as ``"0x181"``; default: ``LVDT_SAMPLE``, or the DBC's only
+    message). ``signals``: role -> signal
     name for roles ``ch0``, ``ch1``, ``ch2`` (required) and ``seq``, ``status`` (optional),
     merged over the shipped names. Raises ``ConfigError`` naming the file, message or signal.
     """
@@ -216,13 +217,24 @@ class DbcCodec:
     @staticmethod
     def _pick_message(db, message: str | int | None, where: str):
         names = sorted(m.name for m in db.messages)
-        try:
-            if isinstance(message, int):
-                return db.get_message_by_frame_id(message)
-            if message is not None:
+        if isinstance(message, str) and message not in names:
+            try:  # a frame id written as text ("0x181", "385"), as a config file holds it
+                message = int(message, 0)
+            except ValueError:
+                pass
+        if isinstance(message, int):
+            # By the bare id, standard or extended (cantools' lookup takes an id <= 0x7FF
+            # as standard); the DBC's own 0x80000000 flag for extended ids is accepted too.
+            bare = message & 0x1FFFFFFF if message & 0x80000000 else message
+            matches = [m for m in db.messages if m.frame_id == bare]
+            if matches:
+                return min(matches, key=lambda m: m.is_extended_frame)
+            raise ConfigError(f"{where}: no message with id {message:#x}; it has {names}")
+        if message is not None:
+            try:
                 return db.get_message_by_name(message)
-        except KeyError:
-            raise ConfigError(f"{where}: no message {message!r}; it has {names}") from None
+            except KeyError:
+                raise ConfigError(f"{where}: no message {message!r}; it has {names}") from None
         if len(db.messages) == 1:
             return db.messages[0]
         if DEFAULT_MESSAGE in names:

@@ -62,16 +62,6 @@ def parse_signals(pairs: list[str]) -> dict[str, str] | None:
     return out or None
 
 
-def parse_message(text: str | None) -> str | int | None:
-    """A DBC message name, or a frame id written as ``0x181`` / ``385``."""
-    if text is None:
-        return None
-    try:
-        return int(text, 0)
-    except ValueError:
-        return text
-
-
 def parse_xyz(text: str, option: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -197,7 +187,7 @@ def decode(
         protocol = detect_protocol(input_path)
     if protocol == "can":
         codec = DbcCodec(
-            dbc, message=parse_message(message), signals=parse_signals(signal_names or [])
+            dbc, message=message, signals=parse_signals(signal_names or [])
         )
         health = codec.health
         batches = decode_can_log(input_path, codec=codec, sensor=model)
@@ -371,7 +361,7 @@ def simulate_device(
                 interface=interface,
                 channel=channel,
                 dbc=dbc,
-                message=parse_message(message),
+                message=message,
                 signals=parse_signals(signal_names or []),
             ).start()
             devices.append(device)

@@ -159,6 +159,17 @@ def test_dbc_without_sequence_signal_still_decodes():
     assert codec.health.seq_gaps == 0
 
 
+def test_message_by_name_or_frame_id_as_a_config_file_writes_it():
+    by_name = DbcCodec(OTHER_DBC, message="AI_PDO", signals=OTHER_SIGNALS)
+    assert by_name.is_extended_id and by_name.frame_id == 0x2A0  # extended, yet <= 0x7FF
+    for message in (0x2A0, "0x2a0", "672", 0x800002A0, "0x800002A0"):
+        codec = DbcCodec(OTHER_DBC, message=message, signals=OTHER_SIGNALS)
+        assert codec.message.name == "AI_PDO" and codec.is_extended_id
+    assert DbcCodec(message="0x181").message.name == "LVDT_SAMPLE"
+    with pytest.raises(ConfigError, match="no message with id 0x7ff"):
+        DbcCodec(OTHER_DBC, message="0x7ff", signals=OTHER_SIGNALS)
+
+
 def test_configuration_errors_name_what_is_wrong(tmp_path):
     with pytest.raises(ConfigError, match="no signal 'nope' for ch1"):
         DbcCodec(signals={"ch1": "nope"})
