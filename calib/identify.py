@@ -29,6 +29,10 @@ METHODS = ("damped", "scipy")
 LOSSES = ("linear", "soft_l1", "huber")
 # Median of the norm of a 3D standard normal vector: turns a median residual into sigma.
 _MEDIAN_NORM_3D = 1.5382
+# Above this condition number of the scaled Jacobian the data are numerically full rank but
+# barely see some combinations: one orientation around a sensor gives ~1e7 and metre-sized
+# errors away from it; a 30 deg orientation range gives ~1e2-1e3.
+WEAK_CONDITION = 1e4
 
 
 @dataclass(frozen=True)
@@ -459,16 +463,6 @@ def identify(
         return again
     p, poses = unknowns.split(x)
     stations, plates = _stations_from(unknowns, poses)
-    warnings = list(problem.warnings)
-    n_eq, n_unknowns = res.size, x.size
-    if n_eq - n_unknowns < n_unknowns:
-        # The fit absorbs most of the noise: a tiny residual then proves nothing.
-        warnings.append(
-            f"only {n_eq - n_unknowns} degree(s) of freedom ({n_eq} equations for "
-            f"{n_unknowns} unknowns): the calibration residual, noise estimate and sigmas "
-            f"are unreliable; capture at least {-(-2 * n_unknowns // 3)} poses, or check "
-            "the result on a --validate log"
-        )
     sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     estimates = [
         Estimate(
@@ -481,6 +475,25 @@ def identify(
         )
         for i, u in enumerate(unknowns.items)
     ]
+    warnings = list(problem.warnings)
+    if ident.rank and ident.condition_number > WEAK_CONDITION:
+        worst = sorted(estimates, key=lambda e: e.sigma, reverse=True)[:3]
+        listed = ", ".join(f"{e.name} +-{e.sigma:.3g} {e.unit}" for e in worst)
+        warnings.append(
+            f"poorly conditioned data (condition number {ident.condition_number:.3g}, above "
+            f"{WEAK_CONDITION:.0e}): some combinations are barely seen (largest one-sigma: "
+            f"{listed}); turn the tool further about the ball, or add poses or stations, "
+            "before trusting this model away from the captures"
+        )
+    n_eq, n_unknowns = res.size, x.size
+    if n_eq - n_unknowns < n_unknowns:
+        # The fit absorbs most of the noise: a tiny residual then proves nothing.
+        warnings.append(
+            f"only {n_eq - n_unknowns} degree(s) of freedom ({n_eq} equations for "
+            f"{n_unknowns} unknowns): the calibration residual, noise estimate and sigmas "
+            f"are unreliable; capture at least {-(-2 * n_unknowns // 3)} poses, or check "
+            "the result on a --validate log"
+        )
     return IdentificationResult(
         problem=problem,
         model=vector_to_model(problem.model, p),

@@ -130,6 +130,21 @@ def test_poses_with_one_orientation_are_detected(simulated):
         identify(problem, reduce=False)
 
 
+def test_one_orientation_around_a_sensor_is_flagged_as_poorly_conditioned(simulated):
+    """Ball moved in the cube at one tool orientation: numerically full rank (no exact null
+    direction), yet metre-sized sigmas; the user is told, with the worst parameters."""
+    problem, _ = simulated("small_displacement", m=40, seed=3, spread_deg=0.0)
+    problem.xyz_mm = problem.xyz_mm + np.random.default_rng(3).normal(0, 0.018, (40, 3))
+    result = identify(problem)
+    assert not result.identifiability.deficient
+    (warning,) = [w for w in result.warnings if "poorly conditioned" in w]
+    worst = max(result.estimates, key=lambda e: e.sigma)
+    assert worst.sigma > 100 and f"{worst.name} +-" in warning
+    spread, _ = simulated("small_displacement", m=40, seed=3)  # the tool turned 35 deg
+    spread.xyz_mm = spread.xyz_mm + np.random.default_rng(3).normal(0, 0.018, (40, 3))
+    assert not any("poorly conditioned" in w for w in identify(spread).warnings)
+
+
 def test_nothing_identifiable_is_an_error_naming_why(simulated):
     # With the tool point on joint 6's axis, theta6 cannot move it.
     on_axis = replace(ha06_nominal(), tool=Tool(x_mm=0.0, y_mm=0.0, z_mm=200.0))
