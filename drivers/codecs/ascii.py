@@ -6,6 +6,7 @@ checksum or a malformed field drops the line and is counted, never raised.
 
 from __future__ import annotations
 
+import re
 from functools import reduce
 from operator import xor
 
@@ -18,6 +19,8 @@ TALKER = b"LVDT"
 SEQ_MODULUS = 1 << 16
 MAX_LINE = 200  # longest valid line is ~60 bytes; anything far longer is garbage
 _HEX = b"0123456789ABCDEF"
+# Plain decimal integers only: int() alone would also take " 5", "+5" and "1_000".
+_BODY = re.compile(rb"LVDT,\d+,\d+,-?\d+,-?\d+,-?\d+,\d+")
 
 
 def xor_checksum(body: bytes) -> int:
@@ -117,14 +120,11 @@ class AsciiDecoder:
         if fields[0] != TALKER:
             health.unknown_types += 1
             return None
-        try:
-            if len(fields) != 7:
-                raise ValueError
-            seq, t_us, c0, c1, c2, status = (int(f) for f in fields[1:])
-        except ValueError:
+        if _BODY.fullmatch(body) is None:
             health.malformed += 1
             health.discarded_bytes += len(line)
             return None
+        seq, t_us, c0, c1, c2, status = (int(f) for f in fields[1:])
         if not (0 <= seq < SEQ_MODULUS and 0 <= t_us <= 0xFFFFFFFF and 0 <= status <= 0xFF):
             health.malformed += 1
             health.discarded_bytes += len(line)

@@ -61,10 +61,12 @@ def test_missing_checksum_needs_permission():
 
 def test_malformed_fields_are_counted_not_raised():
     bodies = [b"LVDT,7,1000,-5,0,42", b"LVDT,7,1000,x,0,42,0", b"LVDT,-1,1000,0,0,0,0"]
+    # What Python's int() would take but a decimal field is not.
+    bodies += [b"LVDT,7,1_000,0,0,0,0", b"LVDT,7,1000, 5,0,0,0", b"LVDT,+7,1000,0,0,0,0"]
     lines = b"".join(b"$%s*%02X\r\n" % (b, xor_checksum(b)) for b in bodies)
     frames, decoder = decode_all(lines + HAND_LINE)
     assert frames == [HAND_FRAME]
-    assert decoder.health.malformed == 3
+    assert decoder.health.malformed == 6
 
 
 def test_other_talker_is_an_unknown_type():
