@@ -480,8 +480,18 @@ class Daemon:
     # ----- sessions -----------------------------------------------------------------------
 
     def session_open(self, *, name, mode, robot, stations, raw) -> dict:
+        """Open a session; one opened automatically (a one-off capture) is closed first, so
+        opening a real session after a test capture needs no ceremony either. The reply
+        names it under ``superseded``."""
         with self.sessions.lock:
             st = {k: Station(**v.model_dump()) for k, v in stations.items()}
+            current = self.sessions.current
+            superseded = None
+            if current is not None and current.auto:
+                if name is not None:
+                    self.sessions.check_new_name(name)  # refuse before closing anything
+                self._stop_raw_recording()
+                superseded = self.sessions.close(reason="superseded by session_open")
             session = self.sessions.open(name, mode=mode, stations=st, robot=robot)
             if raw:
                 try:
@@ -489,7 +499,10 @@ class Daemon:
                 except BaseException:
                     self.sessions.close(reason="raw recording could not start")
                     raise
-            return session.describe()
+            info = session.describe()
+            if superseded is not None:
+                info["superseded"] = superseded
+            return info
 
     def _start_raw_recording(self, session) -> None:
         from drivers.raw_record import open_raw_recorder

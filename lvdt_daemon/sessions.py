@@ -160,14 +160,7 @@ class SessionManager:
             if name is None:
                 name = self._free_auto_name()
                 auto = True
-            if not NAME_RE.match(name):
-                raise SessionError(
-                    f"session name {name!r}: use letters, digits, '.', '_' and '-' "
-                    "(at most 100, starting with a letter or digit)"
-                )
-            path = self._path(name)
-            if path.exists():
-                raise SessionError(f"session {name!r} already exists ({path})")
+            path = self.check_new_name(name)
             try:
                 header = Header(
                     mode=mode,
@@ -185,6 +178,19 @@ class SessionManager:
             self._remember(name)
             log.info("opened session %s (%s)", name, mode)
             return self.current
+
+    def check_new_name(self, name: str) -> Path:
+        """The log path a new session ``name`` would get; ``SessionError`` if the name is not
+        allowed or taken."""
+        if not NAME_RE.match(name):
+            raise SessionError(
+                f"session name {name!r}: use letters, digits, '.', '_' and '-' "
+                "(at most 100, starting with a letter or digit)"
+            )
+        path = self._path(name)
+        if path.exists():
+            raise SessionError(f"session {name!r} already exists ({path})")
+        return path
 
     def _free_auto_name(self) -> str:
         # Named by date and time; a second one in the same second gets a suffix.

@@ -254,6 +254,10 @@ def session_open(
     stations = {station: _station_spec(xyz, rpy, known)} if station else None
     with _client(socket) as client:
         info = client.session_open(name, mode=mode, robot=robot, stations=stations, raw=raw)
+    old = info.get("superseded")
+    if old:
+        typer.echo(f"closed the automatic session {old['name']} ({old['captures']} captures "
+                   f"in {old['path']})")
     typer.echo(f"opened session {info['name']} ({info['mode']}): {info['path']}")
 
 

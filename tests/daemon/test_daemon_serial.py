@@ -321,3 +321,31 @@ def test_non_finite_numbers_on_the_command_line_are_one_line_errors(pty_daemon):
     assert r.output.strip() == ("error: stations.A.rpy_deg[1] is nan: every value must be a "
                                 "finite number")
     assert client.status()["session"] is None
+
+
+def test_opening_a_session_after_a_one_off_capture_closes_the_automatic_one(pty_daemon):
+    daemon, client, _, _ = pty_daemon
+    sock = str(daemon.settings.daemon.socket)
+    client.session_open("taken")
+    client.session_close()
+    client.capture(JOINTS, tag="one-off")  # goes into an automatic session
+    auto = client.status()["session"]
+    assert auto["auto"]
+    # A bad or taken name is refused before anything is closed.
+    r = cli("session", "open", "taken", "--socket", sock)
+    assert r.exit_code == 1 and "already exists" in r.output
+    assert client.status()["session"]["name"] == auto["name"]
+    r = cli("session", "open", "cell-z", "--socket", sock, "--station", "S1",
+            "--xyz", "1210,0,310")
+    assert r.exit_code == 0, r.output
+    assert r.output.splitlines() == [
+        f"closed the automatic session {auto['name']} (1 captures in {auto['path']})",
+        f"opened session cell-z (small_displacement): {daemon.settings.daemon.log_dir}"
+        "/cell-z.jsonl",
+    ]
+    old = read_capture_log(auto["path"])
+    assert [c.tag for c in old.captures] == ["one-off"]
+    assert old.events[-1].event == "session_closed"
+    # A session the operator opened is never closed behind their back.
+    r = cli("session", "open", "cell-y", "--socket", sock)
+    assert r.exit_code == 1 and "session 'cell-z' is open; close it first" in r.output
