@@ -92,6 +92,7 @@ class DemoResult:
     station_rows: list[tuple[str, str, float, float, float]] = field(default_factory=list)
     moves: int = 0
     seconds: float = 0.0
+    warnings: list[str] = field(default_factory=list)  # the calibration's (as lvdtctl calibrate)
 
 
 # --- the physical world ----------------------------------------------------------------------
@@ -475,6 +476,7 @@ def run_demo(settings: DemoSettings, *, say: Callable[[str], None] = lambda _: N
         station_rows=_station_rows(result, guess, true),
         moves=robot.moves,
         seconds=time.monotonic() - started,
+        warnings=list(result.warnings),
     )
 
 
@@ -498,6 +500,7 @@ def format_demo_result(result: DemoResult, settings: DemoSettings) -> str:
         f"  (the plan predicted, from the {settings.repeatability_mm:g} mm noise alone: "
         f"RMS {result.predicted_mm[0]:.3f} mm, max {result.predicted_mm[1]:.3f} mm;",
         f"   residual at the captures after calibration: mean {ca[0]:.4f} mm, max {ca[1]:.4f} mm)",
+        *(f"  warning: {w}" for w in result.warnings),
         "",
         "Identified robot parameters (error = true - model):",
         f"  {'param':<8}{'unit':<5}{'nominal':>10}{'true':>10}{'identified':>12}"

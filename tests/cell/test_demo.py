@@ -81,6 +81,9 @@ def test_demo_over_can_calibrates_from_the_daemons_log(tmp_path):
         assert abs(true - found) < abs(true - guess) or abs(true - guess) < 0.2
     summary = format_demo_result(result, settings)
     assert str(result.log_path) in summary and "calibrated model" in summary
+    # With this few poses the calibration says how little redundancy it had, as calibrate does.
+    assert any("degree(s) of freedom" in w for w in result.warnings), result.warnings
+    assert all(f"warning: {w}" in summary for w in result.warnings)
 
 
 def test_demo_command_over_serial_pty(tmp_path):
