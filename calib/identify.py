@@ -324,22 +324,28 @@ def _residuals_under(result: IdentificationResult, problem: CalibrationProblem) 
 
 
 def _confirm_outliers(
-    problem: CalibrationProblem, flagged: np.ndarray, threshold: float, solve
-) -> tuple[np.ndarray, IdentificationResult]:
-    """Re-judge the ``flagged`` ``(m,)`` captures against a fit without them.
+    problem: CalibrationProblem, flagged: np.ndarray, threshold: float, solve, rounds: int = 5
+) -> tuple[np.ndarray, IdentificationResult | None]:
+    """Judge every capture again against a fit without the ``flagged`` ``(m,)`` ones, until
+    the set stops changing (at most ``rounds`` refits).
 
-    One gross error pulls the fit that contains it, so good captures near it can look bad
-    too (swamping). Judged against the refit (and its own noise level) those come back;
-    returns the confirmed outliers ``(m,)`` and the fit without them.
+    One gross error pulls the fit that contains it: good captures near it look bad too
+    (swamping) and smaller errors hide in the distorted residuals (masking). Against the
+    refit, and its own noise level, the first come back and the second show. Returns the
+    confirmed outliers ``(m,)`` and the fit without them (None if none is confirmed).
     """
-    refit = solve(problem.subset(~flagged))
-    e = np.linalg.norm(_residuals_under(refit, problem.subset(flagged)), axis=1)
-    sigma = np.median(np.linalg.norm(refit.residuals_after_mm, axis=1)) / _MEDIAN_NORM_3D
-    confirmed = np.zeros(flagged.shape, bool)
-    confirmed[np.flatnonzero(flagged)[_beyond(e, sigma, threshold)]] = True
-    if confirmed.any() and not np.array_equal(confirmed, flagged):
-        refit = solve(problem.subset(~confirmed))
-    return confirmed, refit
+    refit = None
+    for _ in range(rounds):
+        refit = solve(problem.subset(~flagged))
+        e = np.linalg.norm(_residuals_under(refit, problem), axis=1)
+        sigma = np.median(np.linalg.norm(refit.residuals_after_mm, axis=1)) / _MEDIAN_NORM_3D
+        judged = _beyond(e, sigma, threshold)
+        if not judged.any():
+            return judged, None
+        if np.array_equal(judged, flagged):
+            return flagged, refit
+        flagged = judged
+    return flagged, solve(problem.subset(~flagged))
 
 
 def _stations_from(unknowns: Unknowns, poses: np.ndarray):
@@ -441,7 +447,8 @@ def identify(
                 rank_rtol=rank_rtol,
                 reduce=reduce,
                 drop_outliers=False,
-                outlier_threshold=outlier_threshold,
+                # judged here, once: the refit does not start its own outlier search
+                outlier_threshold=np.inf,
                 scipy_jac=scipy_jac,
             )
 

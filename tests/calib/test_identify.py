@@ -218,6 +218,19 @@ def test_one_gross_error_does_not_drag_good_captures_out_with_it(simulated, seed
     assert again.accuracy_after.max_mm < 0.1
 
 
+def test_small_outliers_hidden_by_big_ones_are_found_too(noisy):
+    """Errors from 5 mm down to 0.18 mm (10 sigma): the 5 mm one distorts the first fit so
+    the small ones hide in it (masking); judged again against the refit, all six show."""
+    problem, _, _ = noisy
+    bad = [3, 13, 23, 33, 43, 53]
+    for index, size in zip(bad, [5.0, 2.0, 0.8, 0.4, 0.25, 0.18], strict=True):
+        problem.xyz_mm[index] += [size, 0.0, 0.0]
+    problem.capture_ids = list(range(problem.n_captures))
+    assert identify(problem).outliers == bad
+    again = identify(problem, drop_outliers=True)
+    assert again.dropped == bad and again.accuracy_after.max_mm < 0.1
+
+
 def test_held_out_validation_improves(noisy):
     problem, _, _ = noisy
     cal, val = held_out_split(problem, fraction=0.25, seed=3)
