@@ -31,14 +31,15 @@ class PlanRun:
 
 
 def ensure_session(client: Client, plan: Plan, plan_name: str) -> str:
-    """Use the open session (adding the plan's station if missing) or open a new one."""
+    """Use the session the operator opened (adding the plan's station if missing), or open
+    a new one named after the plan (closing an automatic one left by a one-off capture)."""
     station = {
         "xyz_mm": list(plan.station_xyz_mm or (0.0, 0.0, 0.0)),
         "rpy_deg": list(plan.station_rpy_deg or (0.0, 0.0, 0.0)),
         "known": False,
     }
     session = client.status()["session"]
-    if session is None:
+    if session is None or session["auto"]:
         name = f"plan-{plan_name}-" + datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         return client.session_open(name, robot=plan.robot,
                                    stations={plan.station: station})["name"]

@@ -144,8 +144,9 @@ def test_plan_with_a_simulated_robot_waits_for_each_pose(short_dir, pty_adc, tmp
 
 
 def test_quitting_a_plan_keeps_what_was_captured(pty_daemon, tmp_path):
-    daemon, *_ = pty_daemon
+    daemon, client, *_ = pty_daemon
     _, path = _plan(tmp_path)
+    client.capture(JOINTS)  # a one-off test capture first: its automatic session is not reused
     r = CliRunner().invoke(
         app, ["capture", "--plan", str(path), "--socket", str(daemon.settings.daemon.socket)],
         input="\nq\n",
@@ -153,6 +154,7 @@ def test_quitting_a_plan_keeps_what_was_captured(pty_daemon, tmp_path):
     assert r.exit_code == 0, r.output
     assert "1 of 3 poses captured, 0 not (stopped)" in r.output
     assert daemon.sessions.current.captures == 1
+    assert daemon.sessions.current.name.startswith("plan-ha06-s1-")
 
 
 def test_plan_for_another_robot_is_refused(pty_daemon, tmp_path):
