@@ -50,6 +50,23 @@ def _closed_peer_probe(bus: can.BusABC):
     return peer_closed
 
 
+def _check_socketcand_server(options: dict, description: str) -> None:
+    """Raise ``DeviceLost(open_failed)`` unless a socketcand server answers on host:port.
+
+    python-can's socketcand client retries ``connect()`` for 10 s without pausing, logging
+    a warning per try (hundreds of thousands of lines): one probe first keeps a daemon
+    whose server is down on its calm ~2 s retry instead.
+    """
+    host, port = options.get("host", "127.0.0.1"), options.get("port", 29536)
+    try:
+        with socket.create_connection((host, int(port)), timeout=2.0):
+            pass
+    except (OSError, ValueError) as exc:
+        raise DeviceLost(
+            f"{description}: no socketcand server at {host}:{port} ({exc})", reason="open_failed"
+        ) from None
+
+
 class CanSource(SampleSource):
     """Samples from a python-can bus. Build with ``CanSource.open`` (or
     ``drivers.source.open_can_source``)."""
@@ -94,6 +111,8 @@ class CanSource(SampleSource):
             kwargs = dict(bus_options or {})
             if bitrate is not None:
                 kwargs["bitrate"] = bitrate
+            if interface == "socketcand":
+                _check_socketcand_server(kwargs, f"CAN {interface}:{channel}")
             try:
                 bus = can.Bus(interface=interface, channel=channel, **kwargs)
             except (can.CanError, OSError, ValueError, TimeoutError) as exc:

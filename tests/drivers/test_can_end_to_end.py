@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import errno
+import logging
+import socket
 import time
 from pathlib import Path
 
@@ -190,6 +192,19 @@ def test_socketcand_server_feeds_a_source_and_its_exit_is_device_lost(read_sampl
                 server.stop()
     finally:
         tap.shutdown()
+
+
+def test_socketcand_without_a_server_fails_at_once_without_a_flood_of_warnings(caplog):
+    with socket.socket() as free:  # a port that nothing listens on
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    with caplog.at_level(logging.WARNING), pytest.raises(DeviceLost) as err:
+        open_can_source(interface="socketcand", channel="x",
+                        bus_options={"host": "127.0.0.1", "port": port})
+    assert err.value.reason == "open_failed"
+    assert f"no socketcand server at 127.0.0.1:{port}" in str(err.value)
+    # python-can's client alone would log a warning per connect() try for 10 s.
+    assert len(caplog.records) < 5
 
 
 class _InterfaceGoesDown(can.BusABC):
