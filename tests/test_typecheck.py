@@ -15,11 +15,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_mypy_finds_no_problems_in_drivers(request):
+def test_mypy_finds_no_problems_in_drivers(request, tmp_path):
     mypy = shutil.which("mypy") or str(Path(sys.executable).with_name("mypy"))
     if not Path(mypy).exists():
         pytest.skip("mypy is not installed (it comes with the '.[test]' extra)")
-    cache = request.config.cache.mkdir("mypy")  # under .pytest_cache: warm runs take < 1 s
+    # Under .pytest_cache warm runs take < 1 s; without pytest's cache plugin, a fresh one.
+    pytest_cache = getattr(request.config, "cache", None)
+    cache = pytest_cache.mkdir("mypy") if pytest_cache is not None else tmp_path
     result = subprocess.run(
         [mypy, "--cache-dir", str(cache), "--warn-unused-ignores", "drivers"],
         cwd=ROOT,
