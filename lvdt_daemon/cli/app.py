@@ -28,21 +28,18 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 
 def user_error_types() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean "the user's input or environment is wrong", not a bug."""
+    """Exceptions that mean "the user's input or environment is wrong", not a bug.
+
+    Imported here, on the error path only, so that commands which never touch the
+    calibration stage do not import it.
+    """
     import pydantic
 
+    from calib.errors import CalibError
     from drivers.errors import LvdtError
+    from lvdt_daemon.capture_log import CaptureLogError
 
-    types: list[type[BaseException]] = [LvdtError, OSError, pydantic.ValidationError]
-    for module, name in (
-        ("lvdt_daemon.capture_log", "CaptureLogError"),
-        ("calib.errors", "CalibError"),
-    ):
-        try:
-            types.append(getattr(importlib.import_module(module), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(types)
+    return (LvdtError, CaptureLogError, CalibError, OSError, pydantic.ValidationError)
 
 
 def format_user_error(exc: BaseException) -> str:
