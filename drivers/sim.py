@@ -27,6 +27,7 @@ import numpy as np
 
 from drivers.codecs.ascii import encode_ascii_line
 from drivers.codecs.binary import encode_binary_frame
+from drivers.codecs.dbc import CAN_ERR_BUSOFF
 from drivers.errors import ConfigError
 from drivers.sample import STATUS_EXCITATION_FAULT, STATUS_SATURATED, Frame
 from drivers.sensor_model import SensorModel
@@ -46,9 +47,8 @@ FAULTS = (
     "bus_off",
     "clear",
 )
-# Error-frame class bits (linux/can/error.h): protocol violation, bus-off.
+# Error-frame class bit (linux/can/error.h) for a protocol violation; bus-off is the codec's.
 CAN_ERR_PROT = 0x00000008
-CAN_ERR_BUSOFF = 0x00000040
 # Bytes left unread in the pty before the simulated UART drops them (nobody is reading).
 PTY_OVERRUN_BYTES = 16384
 # At most this many sample periods are emitted in one burst (after a stall).
