@@ -356,8 +356,8 @@ class Daemon:
             if isinstance(self.joint_source, SimulatedJoints):
                 self.joint_source.move_to(joints_deg)
             return self._check_joints(joints_deg)
+        # _capture has already refused a missing joint source (or one with no reading yet).
         source = self.settings.joints.joint_source
-        self._require_joints_from_somewhere(joints_deg)
         reading = self.joint_source.joints_at(at_ns)
         if reading is None:
             raise CaptureRejected(f"no joint reading from the {source} joint source yet"
