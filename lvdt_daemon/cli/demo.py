@@ -293,15 +293,13 @@ def _wait_connected(client, timeout_s: float = 10.0) -> None:
 def _parameter_rows(result, nominal: RobotModel, real: RobotModel):
     """(name, description, nominal, true, identified, sigma) per robot unknown (deg / mm)."""
     names = parameter_names(nominal)
-    angle_names = {"alpha", "beta", "theta"}
     p_nom, p_real = model_to_vector(nominal), model_to_vector(real)
     rows = []
     for e in result.estimates:
         if e.name not in names:
             continue
         i = names.index(e.name)
-        is_angle = e.name.rstrip("0123456789") in angle_names
-        conv = np.degrees if is_angle else float
+        conv = np.degrees if e.unit == "deg" else float  # identify gives angles in deg
         rows.append(
             (e.name, e.unit, float(conv(p_nom[i])), float(conv(p_real[i])), e.value, e.sigma)
         )
