@@ -23,15 +23,20 @@ READ_CHUNK = 1 << 16
 _EARLY_EMPTY_S = 0.005
 
 
+def check_protocol(protocol: str) -> None:
+    """``ConfigError`` unless ``protocol`` is a serial protocol name."""
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown serial protocol {protocol!r}; choose one of {list(PROTOCOLS)}")
+
+
 def make_serial_decoder(
     protocol: str, health: HealthCounters, *, allow_missing_checksum: bool = False
 ) -> BinaryDecoder | AsciiDecoder:
     """The codec for a serial ``protocol`` name (``binary`` or ``ascii``)."""
+    check_protocol(protocol)
     if protocol == "binary":
         return BinaryDecoder(health)
-    if protocol == "ascii":
-        return AsciiDecoder(health, allow_missing_checksum=allow_missing_checksum)
-    raise ConfigError(f"unknown serial protocol {protocol!r}; choose one of {list(PROTOCOLS)}")
+    return AsciiDecoder(health, allow_missing_checksum=allow_missing_checksum)
 
 
 def _lost(exc: BaseException, where: str) -> DeviceLost:
@@ -84,10 +89,7 @@ class SerialSource(SampleSource):
         sensor: SensorModel | None = None,
         allow_missing_checksum: bool = False,
     ) -> SerialSource:
-        if protocol not in PROTOCOLS:
-            raise ConfigError(
-                f"unknown serial protocol {protocol!r}; choose one of {list(PROTOCOLS)}"
-            )
+        check_protocol(protocol)  # before the port is opened
         try:
             port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
         except ValueError as exc:  # bad URL scheme or parameter
