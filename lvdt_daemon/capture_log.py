@@ -204,7 +204,12 @@ class CaptureLog:
 
 
 def _dump(model: BaseModel) -> str:
-    data = model.model_dump(exclude_none=True)  # python mode: keeps NaN visible to json
+    # python mode: keeps NaN visible to json
+    return _line(model.model_dump(exclude_none=True))
+
+
+def _line(data: dict) -> str:
+    """One log line: JSON with no NaN/inf, newline-terminated."""
     try:
         return json.dumps(data, allow_nan=False, separators=(", ", ": ")) + "\n"
     except ValueError as exc:  # NaN/inf slipped in through a free-form event field
@@ -323,7 +328,7 @@ class CaptureLogWriter:
             raise CaptureLogError(f"{self.path}: station {station_id!r} already exists")
         StationLine(id=station_id, **station.model_dump())  # validates the id
         data = {"kind": "station", "id": station_id, **station.model_dump(exclude_none=True)}
-        self._write(json.dumps(data, allow_nan=False, separators=(", ", ": ")) + "\n")
+        self._write(_line(data))
         self._stations.add(station_id)
 
     def append_capture(self, capture: Capture) -> None:
