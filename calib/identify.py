@@ -121,7 +121,7 @@ class IdentificationResult:
     @property
     def sigma(self) -> np.ndarray:
         """``(K,)`` one-sigma of each unknown (rad/mm)."""
-        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+        return _one_sigma(self.covariance)
 
     def position_sigma_mm(self, q_rad) -> np.ndarray:
         """``(m,)`` one-sigma tool-point position uncertainty (mm) at poses ``q_rad`` ``(m, n)``.
@@ -289,6 +289,11 @@ def _covariance(jac: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, float]:
     except np.linalg.LinAlgError:
         cov_scaled = np.linalg.pinv(js.T @ js, hermitian=True)
     return sigma2 * cov_scaled / np.outer(d, d), float(np.sqrt(sigma2))
+
+
+def _one_sigma(covariance: np.ndarray) -> np.ndarray:
+    """``(K,)`` square roots of the diagonal (rounding can leave it slightly negative)."""
+    return np.sqrt(np.clip(np.diag(covariance), 0.0, None))
 
 
 def find_outliers(
@@ -470,7 +475,7 @@ def identify(
         return again
     p, poses = unknowns.split(x)
     stations, plates = _stations_from(unknowns, poses)
-    sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    sig = _one_sigma(cov)
     estimates = [
         Estimate(
             u.name,
