@@ -269,10 +269,14 @@ class CaptureLogWriter:
         self._write(_dump(header))
 
     @classmethod
-    def resume(cls, path: str | os.PathLike) -> CaptureLogWriter:
-        """Reopen an existing log for appending; a torn final line is cut off first."""
+    def resume(cls, path: str | os.PathLike, *, log: CaptureLog | None = None
+               ) -> CaptureLogWriter:
+        """Reopen an existing log for appending; a torn final line is cut off first.
+
+        ``log``: the file as ``read_capture_log`` just returned it (spares a second read)."""
         path = Path(path)
-        log = read_capture_log(path)
+        if log is None:
+            log = read_capture_log(path)
         raw = path.read_bytes()
         if raw and not raw.endswith(b"\n"):
             # Cut the torn tail so the next line starts clean.

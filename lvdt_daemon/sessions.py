@@ -127,8 +127,8 @@ class SessionManager:
         name = state.read_text().strip()
         path = self._path(name)
         try:
-            writer = CaptureLogWriter.resume(path)
             log_read = read_capture_log(path)
+            writer = CaptureLogWriter.resume(path, log=log_read)
         except (OSError, CaptureLogError) as exc:
             log.warning("not resuming session %r: %s", name, exc)
             self._remember(None)
