@@ -78,8 +78,10 @@ class SignalLayout:
         return min(max(raw, self.raw_min), self.raw_max)
 
 
-def _integral(x: float) -> bool:
-    return float(x).is_integer()
+def _physical_is_int(role: int, lay: SignalLayout) -> bool:
+    """seq and status (roles 3, 4) are always integers; a channel is when its scale and
+    offset are integral (then ``raw * scale + offset`` is one)."""
+    return role >= 3 or (float(lay.scale).is_integer() and float(lay.offset).is_integer())
 
 
 def _layout(signal, message_length: int) -> SignalLayout:
@@ -137,7 +139,7 @@ def _compile_physical(layouts: list[SignalLayout | None]):
             exprs.append("None")
         elif lay.scale == 1.0 and lay.offset == 0.0:
             exprs.append(f"r[{k}]")
-        elif k >= 3 or (_integral(lay.scale) and _integral(lay.offset)):
+        elif _physical_is_int(k, lay):
             exprs.append(f"int(r[{k}] * {lay.scale!r} + {lay.offset!r})")
         else:
             exprs.append(f"r[{k}] * {lay.scale!r} + {lay.offset!r}")
@@ -280,7 +282,7 @@ class DbcCodec:
                 raw = np.where(raw >= 1 << (lay.length - 1), raw - (1 << lay.length), raw)
             if lay.scale != 1.0 or lay.offset != 0.0:
                 value = raw * lay.scale + lay.offset
-                if role >= 3 or (_integral(lay.scale) and _integral(lay.offset)):
+                if _physical_is_int(role, lay):
                     value = value.astype(np.int64)
                 raw = value
             columns.append(raw)
