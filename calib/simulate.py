@@ -74,6 +74,16 @@ class StationTruth:
         """``(4, 4)`` true station frame in the robot base frame (mm)."""
         return _matrix(self.xyz_mm, self.rpy_deg)
 
+    def to_base(self, points_station_mm) -> np.ndarray:
+        """``(m, 3)`` points in the true station frame -> robot base frame, mm."""
+        frame = self.matrix
+        return np.asarray(points_station_mm, dtype=float) @ frame[:3, :3].T + frame[:3, 3]
+
+    def to_station(self, points_base_mm) -> np.ndarray:
+        """``(m, 3)`` points in the robot base frame -> true station frame, mm."""
+        frame = self.matrix
+        return (np.asarray(points_base_mm, dtype=float) - frame[:3, 3]) @ frame[:3, :3]
+
 
 @dataclass(frozen=True)
 class PlateTruth:
@@ -271,8 +281,7 @@ def configurations_at(
     """
     q_ref = np.asarray(station.q_ref_rad)
     reference = forward_frames(model, q_ref[None, :])[0, -1, :3, :3]
-    frame = station.matrix
-    targets_base = targets_station_mm @ frame[:3, :3].T + frame[:3, 3]
+    targets_base = station.to_base(targets_station_mm)
     m = targets_base.shape[0]
     q = np.empty((m, q_ref.shape[0]))
     todo = np.arange(m)
@@ -362,8 +371,7 @@ def small_displacement_at(
             naming how many and the worst; (with it) none is left.
     """
     q = np.asarray(q_rad, dtype=float)
-    frame = station.matrix
-    true = (forward_points(real, q) - frame[:3, 3]) @ frame[:3, :3]
+    true = station.to_station(forward_points(real, q))
     outside = np.flatnonzero(np.any(np.abs(true) > CUBE_HALF_MM, axis=1))
     n_rejected = 0
     if outside.size and (drop_outside and outside.size < len(q)):
@@ -413,8 +421,7 @@ def laser_tracker_data(
         q_min_rad=q_min_rad,
         q_max_rad=q_max_rad,
     )
-    frame = tracker.matrix
-    true = (forward_points(real, q) - frame[:3, 3]) @ frame[:3, :3]
+    true = tracker.to_station(forward_points(real, q))
     measured = true + rng.normal(0.0, sigma_mm, true.shape)
     ids = np.full(n_poses, tracker.id)
     return CellData(LASER_TRACKER, q, measured, ids, _by_id([tracker]), true, sigma_mm)
