@@ -115,9 +115,8 @@ def find_reference_configuration(
             f"within its joint limits (the tool point gets no closer than "
             f"{result.position_error_mm.min():.1f} mm)"
         )
-    q_min, q_max = _limits_for_sampling(model)
     q = result.q_rad[result.ok]
-    room = np.minimum(q - q_min, q_max - q) / (q_max - q_min)
+    room = np.minimum(q - lo, hi - q) / (hi - lo)
     return q[np.argmax(room.min(axis=1))]
 
 
