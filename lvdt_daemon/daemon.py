@@ -46,6 +46,14 @@ def sample_message(sample) -> dict:
     }
 
 
+def joint_message(reading: JointReading | None) -> dict:
+    """A joint reading as status and poll send it: degrees and its age in s (None: none yet)."""
+    if reading is None:
+        return {"joints_deg": None, "age_s": None}
+    return {"joints_deg": list(reading.joints_deg),
+            "age_s": round((time.monotonic_ns() - reading.monotonic_ns) / 1e9, 3)}
+
+
 def _load_sensor(settings: Settings):
     from drivers.sensor_model import SensorModel
 
@@ -396,14 +404,8 @@ class Daemon:
         """The joint source's latest reading and line counters (None: joints come in requests)."""
         if self.joint_source is None:
             return None
-        latest = self.latest_joints()
         counters = getattr(self.joint_source, "counters", None)
-        return {
-            "joints_deg": None if latest is None else list(latest.joints_deg),
-            "age_s": None if latest is None
-            else round((time.monotonic_ns() - latest.monotonic_ns) / 1e9, 3),
-            **(counters() if counters else {}),
-        }
+        return {**joint_message(self.latest_joints()), **(counters() if counters else {})}
 
     def _capture(self, joints_deg, station, tag, force, timeout_s) -> tuple[dict, str]:
         # Fail before waiting for the sensor on what the request itself gets wrong.

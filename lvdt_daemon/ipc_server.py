@@ -326,7 +326,7 @@ class ClientHandler:
         raise ValueError(f"unhandled cmd {req.cmd}")  # pragma: no cover - schema is closed
 
     def _poll(self) -> dict:
-        from lvdt_daemon.daemon import sample_message
+        from lvdt_daemon.daemon import joint_message, sample_message
 
         d = self.daemon
         latest = d.ring.latest()
@@ -335,10 +335,7 @@ class ClientHandler:
             "class": "poll",
             "state": d.acquisition.state,
             "sample": sample_message(latest) if latest else None,
-            "joints": None if joints is None else {
-                "joints_deg": list(joints.joints_deg),
-                "age_s": round((time.monotonic_ns() - joints.monotonic_ns) / 1e9, 3),
-            },
+            "joints": None if joints is None else joint_message(joints),
         }
 
     # ----- watching -----------------------------------------------------------------------
