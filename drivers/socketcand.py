@@ -33,10 +33,10 @@ SEND_TIMEOUT_S = 1.0
 
 def format_message(msg: can.Message) -> bytes:
     """One message in socketcand rawmode (standard IDs as 3 hex digits, extended as 8)."""
-    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
     stamp = f"{msg.timestamp:.6f}"
     if msg.is_error_frame:
         return f"< error {msg.arbitration_id:08X} {stamp} >".encode("ascii")
+    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
     return f"< frame {ident} {stamp} {bytes(msg.data).hex().upper()} >".encode("ascii")
 
 
