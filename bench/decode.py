@@ -163,11 +163,10 @@ def main() -> None:
         ok = "ok" if rate >= TARGET_RATIO * line else "MISSED"
         ratio = rate / line
         print(f"{name:34s} {rate:11,.0f} {line:12,.0f} {ratio:7.1f}  >= {TARGET_RATIO:g}x {ok}")
-    can_rate = rows[2][1]
     print(
         f"baseline, same run: cantools decode_message per message + the same Sample: "
         f"{baseline:,.0f} samples/s ({baseline / CAN_FRAMES_PER_S:.1f}x line); the compiled, "
-        f"batched DBC layout is {can_rate / baseline:.2f}x that"
+        f"batched DBC layout is {rates['can'] / baseline:.2f}x that"
     )
 
 
