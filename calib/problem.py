@@ -118,8 +118,8 @@ class CalibrationProblem:
         """``(P,)`` bool: robot parameters to identify."""
         if self.free is None:
             return free_mask(self.model)
-        names = parameter_names(self.model)
-        return np.array([n in set(self.free) for n in names])
+        free = set(self.free)
+        return np.array([n in free for n in parameter_names(self.model)])
 
     def subset(self, keep: np.ndarray) -> CalibrationProblem:
         """The same problem with only the captures where ``keep`` ``(m,)`` bool is True."""

@@ -172,9 +172,11 @@ def _per_pose_axes(
     # Outliers are ringed and labelled with their capture id, to find them in the log
     # (matched by file:line where known: ids restart in every log).
     if sources and outlier_sources:
-        flagged = [i for i, src in enumerate(sources) if src in set(outlier_sources)]
+        wanted_sources = set(outlier_sources)
+        flagged = [i for i, src in enumerate(sources) if src in wanted_sources]
     else:
-        flagged = [i for i, cid in enumerate(capture_ids) if cid in set(outlier_ids)]
+        wanted_ids = set(outlier_ids)
+        flagged = [i for i, cid in enumerate(capture_ids) if cid in wanted_ids]
     if flagged:
         ax.plot(poses[flagged], after[flagged], "o", ms=9, mfc="none", color="black",
                 label="outlier (capture id)")
