@@ -21,7 +21,7 @@ import os
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -34,6 +34,9 @@ Mode = Literal["small_displacement", "single_point", "laser_tracker"]
 KNOWN_FLAGS = ("unsettled", "gap")
 
 
+_Floats = TypeVar("_Floats", list[float], tuple[float, ...])
+
+
 class CaptureLogError(ValueError):
     """A capture log (or its CSV form) is malformed. The message names the file and line."""
 
@@ -43,7 +46,8 @@ def now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
-def _finite(values: list[float], name: str) -> list[float]:
+def check_finite(values: _Floats, name: str) -> _Floats:
+    """``values`` unchanged; ``ValueError`` naming ``name`` if one is NaN or infinite."""
     for v in values:
         if not math.isfinite(v):
             raise ValueError(f"{name} must be finite numbers, got {v!r}")
@@ -58,7 +62,7 @@ def _check_vec3(value: list[float] | None, name: str) -> list[float] | None:
         return None
     if len(value) != 3:
         raise ValueError(f"{name} needs 3 values, got {len(value)}")
-    return _finite(value, name)
+    return check_finite(value, name)
 
 
 class _Model(BaseModel):
@@ -143,7 +147,7 @@ class Capture(_Model):
     @field_validator("joints_deg")
     @classmethod
     def _joints(cls, v):
-        return _finite(v, "joints_deg")
+        return check_finite(v, "joints_deg")
 
     @field_validator("xyz_mm", "std_mm", "counts_mean")
     @classmethod

@@ -20,7 +20,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 import re
 from pathlib import Path
@@ -29,7 +28,7 @@ from typing import Annotated, Any
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from lvdt_daemon.capture_log import CaptureLogError
+from lvdt_daemon.capture_log import CaptureLogError, check_finite
 
 PLAN_FORMAT = "lvdt-plan"
 PLAN_VERSION = 1
@@ -49,13 +48,6 @@ class PlanFileError(CaptureLogError):
     """
 
 
-def _finite(values: tuple[float, ...], what: str) -> tuple[float, ...]:
-    for value in values:
-        if not math.isfinite(value):
-            raise ValueError(f"{what} must be finite numbers, got {value!r}")
-    return values
-
-
 class PlannedPose(BaseModel):
     """One robot pose of a plan.
 
@@ -72,7 +64,7 @@ class PlannedPose(BaseModel):
     @field_validator("joints_deg", "target_xyz_mm")
     @classmethod
     def _check_finite(cls, value: tuple[float, ...], info) -> tuple[float, ...]:
-        return _finite(value, info.field_name)
+        return check_finite(value, info.field_name)
 
 
 class Plan(BaseModel):
@@ -121,12 +113,12 @@ class Plan(BaseModel):
     @field_validator("station_xyz_mm", "station_rpy_deg")
     @classmethod
     def _check_station_finite(cls, value, info):
-        return None if value is None else _finite(value, info.field_name)
+        return None if value is None else check_finite(value, info.field_name)
 
     @field_validator("index")
     @classmethod
     def _check_index_finite(cls, value: dict[str, float]) -> dict[str, float]:
-        _finite(tuple(value.values()), "index values")
+        check_finite(tuple(value.values()), "index values")
         return value
 
     @model_validator(mode="after")
