@@ -23,6 +23,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calib.identify import identify
+from calib.ik import joint_limits_rad
 from calib.kinematics import forward_points, parameter_jacobian
 from calib.problem import CalibrationProblem, Unknowns
 from calib.robot_model import ha06_nominal, ha06_real
@@ -35,9 +36,7 @@ TRACKER_XYZ_MM, TRACKER_RPY_DEG = np.array([2500.0, -800.0, -400.0]), np.array([
 def simulated_problem(m: int, seed: int = 0) -> CalibrationProblem:
     nominal, real = ha06_nominal(), ha06_real()
     rng = np.random.default_rng(seed)
-    lo = np.deg2rad([link.q_min_deg for link in nominal.links])
-    hi = np.deg2rad([link.q_max_deg for link in nominal.links])
-    q = rng.uniform(lo, hi, (m, 6))
+    q = rng.uniform(*joint_limits_rad(nominal), (m, 6))
     rot = rpy_matrix(np.deg2rad(TRACKER_RPY_DEG))
     xyz = (forward_points(real, q) - TRACKER_XYZ_MM) @ rot + rng.normal(0, NOISE_MM, (m, 3))
     guess = StationPose(
