@@ -269,6 +269,12 @@ def _describe(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def _first_error(exc: pydantic.ValidationError) -> tuple[tuple[Any, ...], str]:
+    """The first problem pydantic found: its location and message (without its prefix)."""
+    err = exc.errors()[0]
+    return tuple(err["loc"]), err["msg"].removeprefix("Value error, ")
+
+
 def _plan_from_json(path: Path, text: str) -> Plan:
     try:
         data = json.loads(text)
@@ -284,8 +290,7 @@ def _plan_from_json(path: Path, text: str) -> Plan:
     try:
         return Plan.model_validate(data)
     except pydantic.ValidationError as exc:
-        err = exc.errors()[0]
-        loc = tuple(err["loc"])
+        loc, msg = _first_error(exc)
         line: int | None = None
         if len(loc) >= 2 and loc[0] == "poses" and isinstance(loc[1], int):
             items = _array_item_lines(text, "poses")
@@ -293,14 +298,13 @@ def _plan_from_json(path: Path, text: str) -> Plan:
         elif loc:
             line = _key_line(text, str(loc[0]))
         else:
-            found = re.search(r"poses\[(\d+)\]", err["msg"])
+            found = re.search(r"poses\[(\d+)\]", msg)
             if found:
                 items = _array_item_lines(text, "poses")
                 k = int(found.group(1))
                 line = items[k] if k < len(items) else None
         where = f"{path} line {line}" if line else str(path)
         what = f"{_describe(loc)}: " if loc else ""
-        msg = err["msg"].removeprefix("Value error, ")
         raise PlanFileError(f"{where}: {what}{msg}") from None
 
 
@@ -358,10 +362,8 @@ def _plan_from_csv(path: Path, text: str) -> Plan:
                 )
             )
         except pydantic.ValidationError as exc:
-            err = exc.errors()[0]
-            msg = err["msg"].removeprefix("Value error, ")
-            where = f"{path} line {lineno}"
-            raise PlanFileError(f"{where}: {_describe(tuple(err['loc']))}: {msg}") from None
+            loc, msg = _first_error(exc)
+            raise PlanFileError(f"{path} line {lineno}: {_describe(loc)}: {msg}") from None
         if any(p.pose == pose_number for p in poses[:-1]):
             raise PlanFileError(f"{path} line {lineno}: pose number {pose_number} appears twice")
     if not poses:
@@ -369,6 +371,5 @@ def _plan_from_csv(path: Path, text: str) -> Plan:
     try:
         return Plan(station=station, poses=tuple(poses))
     except pydantic.ValidationError as exc:
-        err = exc.errors()[0]
-        msg = err["msg"].removeprefix("Value error, ")
-        raise PlanFileError(f"{path}: {_describe(tuple(err['loc']))}: {msg}") from None
+        loc, msg = _first_error(exc)
+        raise PlanFileError(f"{path}: {_describe(loc)}: {msg}") from None
