@@ -315,17 +315,29 @@ def _beyond(norms_mm: np.ndarray, sigma_mm: float, threshold: float, floor_mm: f
     return (norms_mm > threshold * sigma_mm) & (norms_mm > floor_mm)
 
 
+def _residuals_with(
+    problem: CalibrationProblem,
+    model: RobotModel,
+    stations: Mapping[str, StationPose],
+    plates: Mapping[str, PlatePose],
+) -> np.ndarray:
+    """``(m, 3)`` residuals of ``problem``'s captures with ``model`` and these frames held;
+    a frame among them that is still unknown is fitted to the captures (robot held)."""
+    fixed = replace(problem, model=model, stations=dict(stations), plates=dict(plates), free=[])
+    unknowns = Unknowns(fixed)
+    if unknowns.size == 0:
+        return unknowns.residuals(unknowns.start(), jacobian=False)[0]
+    return identify(fixed).residuals_after_mm
+
+
 def _residuals_under(result: IdentificationResult, problem: CalibrationProblem) -> np.ndarray:
     """``(m, 3)`` residuals of ``problem``'s captures with ``result``'s robot and frames held."""
-    fixed = replace(
+    return _residuals_with(
         problem,
-        model=result.model,
-        stations={k: replace(v, known=True) for k, v in result.stations.items()},
-        plates={k: replace(v, known=True) for k, v in result.plates.items()},
-        free=[],
+        result.model,
+        {k: replace(v, known=True) for k, v in result.stations.items()},
+        {k: replace(v, known=True) for k, v in result.plates.items()},
     )
-    unknowns = Unknowns(fixed)
-    return unknowns.residuals(unknowns.start(), jacobian=False)[0]
 
 
 def _confirm_outliers(
@@ -561,25 +573,15 @@ def validate(result: IdentificationResult, held_out: CalibrationProblem) -> Vali
     frames together), the figure to compare with the "after" accuracy.
     """
 
-    def residuals(
-        model: RobotModel, stations: Mapping[str, StationPose], plates: Mapping[str, PlatePose]
-    ) -> np.ndarray:
-        fixed = replace(
-            held_out, model=model, stations=dict(stations), plates=dict(plates), free=[]
-        )
-        unknowns = Unknowns(fixed)
-        if unknowns.size == 0:
-            return unknowns.residuals(unknowns.start(), jacobian=False)[0]
-        return identify(fixed).residuals_after_mm
-
     def identified(found: Mapping, own: Mapping) -> dict:
         out = dict(own)
         out.update({k: replace(v, known=True) for k, v in found.items() if k in own})
         return out
 
     # Before: the nominal robot with the held-out frames as given (unknown ones fitted).
-    before = residuals(held_out.model, held_out.stations, held_out.plates)
-    after = residuals(
+    before = _residuals_with(held_out, held_out.model, held_out.stations, held_out.plates)
+    after = _residuals_with(
+        held_out,
         result.model,
         identified(result.stations, held_out.stations),
         identified(result.plates, held_out.plates),
