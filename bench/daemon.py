@@ -84,10 +84,8 @@ def main() -> None:
 
     stop = threading.Event()
     watcher_counts = [0] * args.watchers
-    watcher_tids: list[int] = []
 
     def watch(i: int) -> None:
-        watcher_tids.append(threading.get_native_id())
         stream = Client(settings.daemon.socket).watch(args.watch_hz)
         try:
             for msg in stream:
