@@ -353,8 +353,8 @@ def _templated_toml(model: RobotModel, prov: Mapping[str, Any], template: str) -
         last_key_at[section] = len(out) - 1
     if n_links != model.n_joints - 1 or ("tool", 0) not in seen:
         raise ValueError("the template's tables do not match the model")
-    defaults = {**_section_values(RobotModel("", (Link(),), Tool()), ("link", 0)),
-                **_section_values(RobotModel("", (Link(),), Tool()), ("tool", 0))}
+    blank = RobotModel("", (Link(),), Tool())
+    defaults = {**_section_values(blank, ("link", 0)), **_section_values(blank, ("tool", 0))}
     for sec in sorted(last_key_at, key=last_key_at.get, reverse=True):
         missing = [
             f"{k} = {v}" for k, v in _section_values(model, sec).items()
