@@ -394,8 +394,7 @@ class Daemon:
 
     def _joint_line_trouble(self) -> str:
         """``"; 12 lines refused, the last: ..."`` when the joint source refused lines."""
-        counters = getattr(self.joint_source, "counters", None)
-        c = counters() if counters else {}
+        c = self._joint_counters()
         if not c.get("bad_lines"):
             return ""
         return f"; {c['bad_lines']} lines refused, the last: {c['last_error']}"
@@ -404,8 +403,12 @@ class Daemon:
         """The joint source's latest reading and line counters (None: joints come in requests)."""
         if self.joint_source is None:
             return None
+        return {**joint_message(self.latest_joints()), **self._joint_counters()}
+
+    def _joint_counters(self) -> dict:
+        """The joint source's line counters ({} for a source that keeps none)."""
         counters = getattr(self.joint_source, "counters", None)
-        return {**joint_message(self.latest_joints()), **(counters() if counters else {})}
+        return counters() if counters else {}
 
     def _capture(self, joints_deg, station, tag, force, timeout_s) -> tuple[dict, str]:
         # Fail before waiting for the sensor on what the request itself gets wrong.
